@@ -210,7 +210,6 @@ ENVIRONMENTS: dict[str, tuple[float, float, float, float]] = {
     "suburban": (4.88, 0.43, 0.1, 21.0),
     "urban": (9.61, 0.16, 1.0, 20.0),
     "dense_urban": (12.08, 0.11, 1.6, 23.0),
-    "highrise_urban": (27.23, 0.08, 2.3, 34.0),
 }
 
 

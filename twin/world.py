@@ -1,0 +1,138 @@
+"""The twin's world: sensors, UAV ground positions, coverage and the UAV-cloud channel, slot by slot.
+
+Pure functions over immutable state (`WorldState` in, `WorldState` out); the random streams are
+passed in, one per component (DESIGN.md §2). Both the in-process engine and the twin service call
+exactly these functions, which is what makes their runs agree.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin import sensors as sn
+from twin.channel import channel_gain, cloud_distance_m, draw_fading
+from twin.kinematics import start_positions
+from twin.terrain import TerrainMap, altitude_at, make_terrain
+from uavmec.config import Scenario
+from uavmec.streams import Stream, rng
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+class WorldStatic(NamedTuple):
+    """What stays fixed during a run."""
+
+    scenario: Scenario
+    field: sn.SensorField
+    terrain: TerrainMap
+
+
+class WorldState(NamedTuple):
+    """The world after slot `slot - 1` (slot = number of slots run so far)."""
+
+    slot: int
+    sensors: sn.SensorState
+    uav_xy: FloatArray
+    """shape (K, 2), the ground positions the sensors see (the path-step waypoints)."""
+    coverage: sn.Coverage
+    generated_bits: int
+    """sum of all arrivals since the epoch began."""
+
+
+class WorldStreams(NamedTuple):
+    """The twin's random streams."""
+
+    arrivals: np.random.Generator
+    fading: np.random.Generator
+    ties: np.random.Generator
+
+
+def make_world(scn: Scenario, uav_xy: FloatArray | None = None) -> tuple[WorldStatic, WorldState, WorldStreams]:
+    """Place sensors, draw terrain and UAV starts from the scenario's seed; empty buffers, Q = 0."""
+    seed = scn.seed
+    field = sn.make_field(scn.sensors, scn.area, rng(seed, Stream.PLACEMENT))
+    terrain = make_terrain(scn.terrain, scn.area, scn.fleet.coverage_radius_m, rng(seed, Stream.TERRAIN))
+    static = WorldStatic(scn, field, terrain)
+    streams = WorldStreams(rng(seed, Stream.ARRIVALS), rng(seed, Stream.FADING), rng(seed, Stream.TIES))
+    xy = start_positions(scn.fleet.count, scn.area, rng(seed, Stream.STARTS)) if uav_xy is None else uav_xy
+    state = WorldState(0, sn.empty_state(field), np.asarray(xy, dtype=np.float64),
+                       sn.cover(field, np.asarray(xy, dtype=np.float64), scn.fleet.coverage_radius_m, streams.ties), 0)
+    return static, state, streams
+
+
+def move_uavs(static: WorldStatic, state: WorldState, uav_xy: FloatArray, streams: WorldStreams) -> WorldState:
+    """Place the UAVs at new waypoints (the start of a path step), recompute coverage, and draw the
+    pending arrivals of sensors that come into coverage."""
+    xy = np.asarray(uav_xy, dtype=np.float64)
+    sensors = sn.leave_coverage(state.sensors, state.coverage, state.slot)
+    cov = sn.cover(static.field, xy, static.scenario.fleet.coverage_radius_m, streams.ties)
+    sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot,
+                                static.scenario.sensors.arrival_cap_bits, streams.arrivals)
+    return state._replace(uav_xy=xy, coverage=cov, sensors=sensors, generated_bits=state.generated_bits + bits)
+
+
+def flush(static: WorldStatic, state: WorldState, streams: WorldStreams) -> WorldState:
+    """Draw every pending arrival, so that sensor buffers hold all bits generated so far."""
+    sensors = sn.leave_coverage(state.sensors, state.coverage, state.slot)
+    sensors, bits = sn.catch_up(static.field, sensors, state.coverage.uncovered, state.slot,
+                                static.scenario.sensors.arrival_cap_bits, streams.arrivals)
+    return state._replace(sensors=sensors, generated_bits=state.generated_bits + bits)
+
+
+class SlotOutcome(NamedTuple):
+    """One slot of the twin."""
+
+    state: WorldState
+    collected_bits: IntArray
+    """A_u,k(t), shape (K,)."""
+    gain: FloatArray
+    """Gamma_k(t), linear, shape (K,): known before the slot's decision (SPEC §2.2, CSI)."""
+    urgency: float
+    """(1/L) sum phi after the slot."""
+
+
+def run_slot(static: WorldStatic, state: WorldState, streams: WorldStreams) -> SlotOutcome:
+    """Arrivals, collection and freshness for every sensor; the fading block for every UAV."""
+    scn = static.scenario
+    col = sn.collect(static.field, state.sensors, state.coverage, scn.sensors.arrival_cap_bits,
+                     scn.upload_cap_bits, scn.fleet.count, streams.arrivals)
+    gain = channel_gain(draw_fading(streams.fading, scn.fleet.count), cloud_distance_m(state.uav_xy, scn.radio),
+                        scn.radio)
+    new = state._replace(slot=state.slot + 1, sensors=col.state, generated_bits=state.generated_bits + col.generated_bits)
+    return SlotOutcome(new, col.collected_bits, gain, sn.urgency(col.state))
+
+
+def sensor_buffer_bits(state: WorldState) -> int:
+    """Bits waiting in sensor buffers, as drawn so far (one of the accounting terms; see `flush`)."""
+    return int(state.sensors.buffer_bits.sum())
+
+
+def altitudes_m(static: WorldStatic, uav_xy: FloatArray) -> FloatArray:
+    """Flight altitude of each UAV: the optimal altitude of the terrain region under it, shape (K,)."""
+    return altitude_at(static.terrain, uav_xy)
+
+
+def square_sums(static: WorldStatic, state: WorldState, centres: FloatArray) -> FloatArray:
+    """Sum of Phi_l per cell of each UAV's R x R observation grid (Alg. 3 before penalty), (B, R, R).
+
+    The grid is centred on each centre (SPEC §3 item 1): cell (i, j) spans
+    [c_x - M/2 + delta i, ... + delta) x [c_y - M/2 + delta j, ... + delta); i indexes x, j indexes y.
+    A sensor falls in the cell that contains it (floor binning). Reads only the sensors inside each
+    square, through the spatial index.
+    """
+    learn = static.scenario.learning
+    r, delta = learn.grid, float(learn.sight_m)
+    half = 0.5 * learn.side_m
+    c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    x0, y0 = c[:, 0] - half, c[:, 1] - half
+    hits = static.field.index.query(x0, x0 + learn.side_m, y0, y0 + learn.side_m, filter_y=False)
+    i = np.floor((static.field.x_m[hits.index] - x0[hits.rect]) / delta).astype(np.int64)
+    j = np.floor((static.field.y_m[hits.index] - y0[hits.rect]) / delta).astype(np.int64)
+    ok = (i >= 0) & (i < r) & (j >= 0) & (j < r)
+    flat = (hits.rect[ok] * r + i[ok]) * r + j[ok]
+    phi = sn.service_requirement_at(static.field, state.sensors, hits.index[ok])
+    return np.bincount(flat, weights=phi, minlength=c.shape[0] * r * r).reshape(c.shape[0], r, r)
