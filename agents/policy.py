@@ -9,11 +9,13 @@ Reproducibility notes (DESIGN.md §2):
 
 * `select_actions` always consumes the same amount of its random stream (K uniforms, then K random
   actions), whatever the outcome, so an agent's stream stays in step with the engine's.
-* Batched inference is **not** bitwise equal to batch-1 inference on CPU (oneDNN's convolution and
-  MKL's GEMM vs GEMV pick different reduction orders by batch size; differences ~1e-8 on Q-values of
-  O(0.1)). Where bitwise agreement with per-agent inference matters (lock-step mode), call
-  `Policy.q_values(..., per_sample=True)` / `act(..., per_sample=True)`: it runs the K batch-1 calls a
-  distributed agent runs, so the Q-values, and hence the argmax actions, are identical.
+* The standard forward pass is **not** bitwise equal between batch sizes on CPU (oneDNN's
+  convolution and MKL's GEMM vs GEMV pick different reduction orders by batch size; differences
+  ~1e-8 on Q-values of O(0.1)), which could flip a near-tied argmax between the batched engine and
+  a distributed agent that infers alone. Acting therefore uses `QNetwork.act_forward`: native
+  convolutions (oneDNN off) and the fully connected layers as one matrix-vector product per sample
+  (`bmm`), so each sample's Q-values are computed the same way whatever the batch: batched over K
+  in the engine, bitwise equal to each agent's batch-1 call. Training uses the fast standard pass.
 """
 
 from __future__ import annotations
@@ -124,6 +126,38 @@ class QNetwork(nn.Module):
         h = torch.relu(self.fc1(h.flatten(1)))
         out: torch.Tensor = self.fc2(h)
         return out
+
+
+    def act_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Inference whose per-sample result does not depend on the batch size (module docstring).
+
+        Every layer is one matrix product per sample (`unfold` + `bmm` for the convolutions, `bmm`
+        for the fully connected layers), so sample i's arithmetic is the same in a batch of 1 or of
+        K. Same function as `forward` (equal to ~1e-7), about 2-3x its CPU time at batch 9.
+        """
+        h = torch.relu(_conv_per_sample(x, self.conv1))
+        h = torch.relu(_conv_per_sample(h, self.conv2))
+        h = torch.relu(_conv_per_sample(h, self.conv3)).flatten(1)
+        h = torch.relu(_linear_per_sample(h, self.fc1))
+        return _linear_per_sample(h, self.fc2)
+
+
+def _conv_per_sample(x: torch.Tensor, layer: nn.Conv2d) -> torch.Tensor:
+    """Square conv without padding as im2col + one GEMM per sample."""
+    b, _, size, _ = x.shape
+    k, stride = layer.kernel_size[0], layer.stride[0]
+    out = _conv_out(size, k, stride)
+    cols = torch.nn.functional.unfold(x, k, stride=stride)  # (B, C*k*k, out*out)
+    weight = layer.weight.reshape(layer.out_channels, -1).expand(b, -1, -1)
+    bias = layer.bias
+    assert bias is not None
+    return (torch.bmm(weight, cols) + bias[None, :, None]).reshape(b, layer.out_channels, out, out)
+
+
+def _linear_per_sample(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
+    """x W^T + b as one matrix-vector product per sample."""
+    b = x.shape[0]
+    return torch.bmm(x[:, None, :], layer.weight.t().expand(b, -1, -1))[:, 0] + layer.bias
 
 
 def parameter_count(net: nn.Module) -> int:
@@ -250,37 +284,31 @@ class Policy:
             raise ValueError(f"observations must be (K, {g}, {g}) or (K, 1, {g}, {g}), got {arr.shape}")
         return torch.from_numpy(arr)
 
-    def q_values(self, obs: ArrayLike, *, per_sample: bool = False) -> FloatArray:
+    def q_values(self, obs: ArrayLike) -> FloatArray:
         """Q(o_k, .; theta) for (K, grid, grid) float32 observations -> (K, A) float32.
 
-        `per_sample=True` runs K batch-1 forward passes instead of one batch-K pass: bitwise what a
-        distributed agent computes (see the module docstring), at about 2-3x the CPU time.
+        Batched, and bitwise equal to K batch-1 calls (`QNetwork.act_forward`).
         """
         x = self._as_batch(obs)
         was_training = self.net.training
         self.net.eval()
         try:
             with torch.no_grad():
-                if per_sample:
-                    q = torch.cat([self.net(x[i:i + 1]) for i in range(x.shape[0])], dim=0)
-                else:
-                    q = self.net(x)
+                q = self.net.act_forward(x)
         finally:
             self.net.train(was_training)
         out: FloatArray = q.numpy().astype(np.float32, copy=False)
         return out
 
-    def decide(self, obs: ArrayLike, step: int, rng: np.random.Generator, *,
-               per_sample: bool = False) -> Decision:
+    def decide(self, obs: ArrayLike, step: int, rng: np.random.Generator) -> Decision:
         """Epsilon-greedy actions at path step `step` (SPEC §1.9 steps 1-2), with what they used."""
         eps = epsilon(step, self.cfg, self.slots_per_step)
-        q = self.q_values(obs, per_sample=per_sample)
+        q = self.q_values(obs)
         return Decision(actions=select_actions(q, eps, rng), q_values=q, epsilon=eps)
 
-    def act(self, obs: ArrayLike, step: int, rng: np.random.Generator, *,
-            per_sample: bool = False) -> IntArray:
+    def act(self, obs: ArrayLike, step: int, rng: np.random.Generator) -> IntArray:
         """(K, grid, grid) float32 observations at path step `step` -> (K,) int64 actions."""
-        return self.decide(obs, step, rng, per_sample=per_sample).actions
+        return self.decide(obs, step, rng).actions
 
     # -- weights --------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, torch.Tensor]:

@@ -14,6 +14,7 @@ import statistics
 import time
 
 import numpy as np
+import torch
 
 from agents.policy import Policy, configure_torch
 from cloud.learner import Learner
@@ -53,20 +54,27 @@ def main() -> None:
 
     policy = Policy(cfg, 5, net=learner.online)
     obs = rng.standard_normal((k, 84, 84)).astype(np.float32)
+    x = torch.from_numpy(obs[:, None])
+
+    def standard() -> None:
+        with torch.no_grad():
+            learner.online(x)
+
+    def singles() -> np.ndarray:
+        return np.concatenate([policy.q_values(obs[i:i + 1]) for i in range(k)])
+
     for _ in range(5):
         policy.q_values(obs)
-        policy.q_values(obs, per_sample=True)
-    batched_ms = _median_ms(lambda: policy.q_values(obs), args.reps)
-    single_ms = _median_ms(lambda: policy.q_values(obs, per_sample=True), args.reps)
-
-    qb = policy.q_values(obs)
-    qs = policy.q_values(obs, per_sample=True)
+        standard()
+    acting_ms = _median_ms(lambda: policy.q_values(obs), args.reps)
+    standard_ms = _median_ms(standard, args.reps)
+    single_ms = _median_ms(singles, args.reps)
     print(f"torch threads: {args.threads}")
     print(f"train_step (batch {cfg.batch_size}): median {train_ms:.2f} ms over {args.steps} steps")
-    print(f"inference, {k} observations batched:    median {batched_ms:.2f} ms")
-    print(f"inference, {k} separate batch-1 calls:  median {single_ms:.2f} ms")
-    print(f"batched == separate bitwise: {np.array_equal(qb, qs)}; max |diff| {np.max(np.abs(qb - qs)):.3g}; "
-          f"argmax equal: {np.array_equal(qb.argmax(1), qs.argmax(1))}")
+    print(f"inference, {k} observations, acting pass (batch-independent): median {acting_ms:.2f} ms")
+    print(f"inference, {k} observations, standard forward (batched):      median {standard_ms:.2f} ms")
+    print(f"inference, {k} separate batch-1 acting calls:                 median {single_ms:.2f} ms")
+    print(f"acting pass batched == separate bitwise: {np.array_equal(policy.q_values(obs), singles())}")
 
 
 if __name__ == "__main__":

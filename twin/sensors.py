@@ -1,6 +1,6 @@
 """Ground sensors: placement, arrivals, coverage, collection and freshness (SPEC §1.4-1.6, Alg. 2).
 
-All per-sensor arrays are stored in the spatial index's order (`SensorField.index`), so a query's
+All per-sensor arrays are stored in the spatial index's order (`SensorField.spatial`), so a query's
 hits address them directly. Buffers are int64 bits; staleness phi is float64.
 """
 
@@ -28,7 +28,7 @@ class SensorField(NamedTuple):
     """shape (L,)."""
     rate_bits: FloatArray
     """lam_l, mean arrivals in bits per slot, shape (L,)."""
-    index: SpatialIndex
+    spatial: SpatialIndex
     cap_inert: bool
     """A_max practically never binds, so pending arrivals may be drawn as one Poisson(n lam)."""
 
@@ -94,11 +94,11 @@ def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.rando
     """
     xy = np.asarray(uav_xy, dtype=np.float64)
     priority = rng.permutation(xy.shape[0])
-    hits = field.index.query(xy[:, 0] - radius_m, np.nextafter(xy[:, 0] + radius_m, np.inf),
+    hits = field.spatial.query(xy[:, 0] - radius_m, np.nextafter(xy[:, 0] + radius_m, np.inf),
                              xy[:, 1] - radius_m, np.nextafter(xy[:, 1] + radius_m, np.inf))
-    d2 = (field.x_m[hits.index] - xy[hits.rect, 0]) ** 2 + (field.y_m[hits.index] - xy[hits.rect, 1]) ** 2
+    d2 = (field.x_m[hits.point] - xy[hits.rect, 0]) ** 2 + (field.y_m[hits.point] - xy[hits.rect, 1]) ** 2
     inside = d2 <= radius_m * radius_m
-    idx, uav, d2 = hits.index[inside], hits.rect[inside], d2[inside]
+    idx, uav, d2 = hits.point[inside], hits.rect[inside], d2[inside]
     n = field.x_m.size
     best = np.full(n, np.inf)
     np.minimum.at(best, idx, d2)

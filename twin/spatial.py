@@ -18,9 +18,9 @@ IntArray = NDArray[np.int64]
 
 
 class Hits(NamedTuple):
-    """Result of a batched query: point `index[i]` lies in rectangle `rect[i]` (both int64, shape (n,))."""
+    """Result of a batched query: point `point[i]` lies in rectangle `rect[i]` (both int64, shape (n,))."""
 
-    index: IntArray
+    point: IntArray
     rect: IntArray
 
 

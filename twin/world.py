@@ -102,7 +102,8 @@ def run_slot(static: WorldStatic, state: WorldState, streams: WorldStreams) -> S
                      scn.upload_cap_bits, scn.fleet.count, streams.arrivals)
     gain = channel_gain(draw_fading(streams.fading, scn.fleet.count), cloud_distance_m(state.uav_xy, scn.radio),
                         scn.radio)
-    new = state._replace(slot=state.slot + 1, sensors=col.state, generated_bits=state.generated_bits + col.generated_bits)
+    new = state._replace(slot=state.slot + 1, sensors=col.state,
+                         generated_bits=state.generated_bits + col.generated_bits)
     return SlotOutcome(new, col.collected_bits, gain, sn.urgency(col.state))
 
 
@@ -129,10 +130,11 @@ def square_sums(static: WorldStatic, state: WorldState, centres: FloatArray) -> 
     half = 0.5 * learn.side_m
     c = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
     x0, y0 = c[:, 0] - half, c[:, 1] - half
-    hits = static.field.index.query(x0, x0 + learn.side_m, y0, y0 + learn.side_m, filter_y=False)
-    i = np.floor((static.field.x_m[hits.index] - x0[hits.rect]) / delta).astype(np.int64)
-    j = np.floor((static.field.y_m[hits.index] - y0[hits.rect]) / delta).astype(np.int64)
+    hits = static.field.spatial.query(x0, x0 + learn.side_m, y0, y0 + learn.side_m, filter_y=False)
+    i = np.floor((static.field.x_m[hits.point] - x0[hits.rect]) / delta).astype(np.int64)
+    j = np.floor((static.field.y_m[hits.point] - y0[hits.rect]) / delta).astype(np.int64)
     ok = (i >= 0) & (i < r) & (j >= 0) & (j < r)
     flat = (hits.rect[ok] * r + i[ok]) * r + j[ok]
-    phi = sn.service_requirement_at(static.field, state.sensors, hits.index[ok])
-    return np.bincount(flat, weights=phi, minlength=c.shape[0] * r * r).reshape(c.shape[0], r, r)
+    phi = sn.service_requirement_at(static.field, state.sensors, hits.point[ok])
+    sums: FloatArray = np.bincount(flat, weights=phi, minlength=c.shape[0] * r * r).astype(np.float64)
+    return sums.reshape(c.shape[0], r, r)

@@ -236,8 +236,6 @@ def _type_ok(value: Any, tp: Any) -> bool:
         return len(value) == len(args) and all(_type_ok(v, a) for v, a in zip(value, args, strict=True))
     if origin in (typing.Union, types.UnionType):
         return any(_type_ok(value, a) for a in get_args(tp))
-    if dataclasses.is_dataclass(tp):
-        return isinstance(value, tp)
     return isinstance(value, tp)
 
 

@@ -65,7 +65,7 @@ def test_bad_values_name_the_field(data: dict[str, object], field: str) -> None:
 
 
 def test_replace_is_validated_too() -> None:
-    with pytest.raises(ConfigError, match="fleet|Fleet"):
+    with pytest.raises(ConfigError, match=r"fleet|Fleet"):
         dataclasses.replace(Scenario().fleet, count=0)
 
 

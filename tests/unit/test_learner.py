@@ -344,7 +344,7 @@ def test_weights_reach_a_policy() -> None:
     assert policy.load_weights_bytes(learner.weights_bytes()) == 1
     obs = np.random.default_rng(0).random((2, 84, 84), dtype=np.float32)
     with torch.no_grad():
-        expect = learner.online(torch.from_numpy(obs)[:, None]).numpy()
+        expect = learner.online.act_forward(torch.from_numpy(obs)[:, None]).numpy()
     assert np.array_equal(policy.q_values(obs), expect)
 
 

@@ -66,7 +66,7 @@ def test_penalty_counts_other_uavs_only() -> None:
     # The centre cell of UAV 0 is covered by UAVs 1 and 2, never by itself: -2 Phi_u -> -2 after scaling.
     assert o[0, 41, 41] == -2.0 and o[0, 42, 42] == -2.0
     # A cell 70 m north of UAV 0 (beyond UAV 1's disc, within UAV 2's? 40 m away): only UAV 2.
-    i = int((370 - (300 - 126)) // 3)
+    i = (370 - (300 - 126)) // 3
     assert o[0, i, 42] == -1.0
     # Far corner of the grid: nobody.
     assert o[0, 0, 0] == 0.0

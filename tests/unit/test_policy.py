@@ -132,25 +132,30 @@ def test_select_actions_fixed_stream_consumption() -> None:
         select_actions(np.full((2, 9), np.nan), 0.1, np.random.default_rng(0))
 
 
-def test_policy_act_and_per_sample_inference() -> None:
+@pytest.mark.parametrize("k", [1, 2, 3, 9, 17, 32])
+def test_batched_inference_is_bitwise_equal_to_single_calls(k: int) -> None:
+    policy = Policy(Learning(), 5, seed=1)
+    obs = np.random.default_rng(k).standard_normal((k, 84, 84)).astype(np.float32)
+    q_single = np.concatenate([policy.q_values(obs[i:i + 1]) for i in range(k)])
+    assert np.array_equal(policy.q_values(obs), q_single)
+    # The acting pass is the same function as the training pass, to float32 rounding.
+    with torch.no_grad():
+        q_train = policy.net(torch.from_numpy(obs[:, None])).numpy()
+    assert np.allclose(q_single, q_train, rtol=0, atol=1e-5)
+
+
+def test_policy_act() -> None:
     cfg = Learning()
     policy = Policy(cfg, 5, seed=1)
     obs = np.random.default_rng(3).standard_normal((9, 84, 84)).astype(np.float32)
-    q_single = np.concatenate([policy.q_values(obs[i:i + 1]) for i in range(9)])
-    q_ps = policy.q_values(obs, per_sample=True)
-    # per_sample reproduces the batch-1 calls bit for bit.
-    assert np.array_equal(q_ps, q_single)
-    q_b = policy.q_values(obs)
-    # Batched differs at most in the last bits (not bitwise on CPU; see the module docstring).
-    assert np.allclose(q_b, q_single, rtol=0, atol=1e-5)
-    assert np.array_equal(np.argmax(q_b, 1), np.argmax(q_single, 1))
+    q = policy.q_values(obs)
     # act at a late step (eps ~ 0.0065 at t_p = 59) with a stream whose draws all exceed eps: greedy.
-    d = policy.decide(obs, 59, np.random.default_rng(0), per_sample=True)
+    d = policy.decide(obs, 59, np.random.default_rng(0))
     assert d.epsilon == pytest.approx(0.97 * 0.92**59)
     u = np.random.default_rng(0).random(9)
     greedy_rows = u >= d.epsilon
-    assert np.array_equal(d.actions[greedy_rows], np.argmax(q_single, 1)[greedy_rows])
-    a = policy.act(obs, 59, np.random.default_rng(0), per_sample=True)
+    assert np.array_equal(d.actions[greedy_rows], np.argmax(q, 1)[greedy_rows])
+    a = policy.act(obs, 59, np.random.default_rng(0))
     assert np.array_equal(a, d.actions)
     with pytest.raises(ValueError):
         policy.q_values(np.zeros((2, 80, 80), dtype=np.float32))

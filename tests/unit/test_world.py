@@ -33,7 +33,7 @@ def test_spatial_index_matches_brute_force() -> None:
     hits = index.query(x0, x0 + side, y0, y0 + side)
     for r in range(20):
         ref = np.flatnonzero((xs >= x0[r]) & (xs < x0[r] + side[r]) & (ys >= y0[r]) & (ys < y0[r] + side[r]))
-        assert np.array_equal(np.sort(hits.index[hits.rect == r]), ref)
+        assert np.array_equal(np.sort(hits.point[hits.rect == r]), ref)
 
 
 @settings(max_examples=60, deadline=None)
