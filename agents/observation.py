@@ -22,6 +22,26 @@ def cell_centres(centre: FloatArray, learn: Learning) -> tuple[FloatArray, Float
     return c[:, 0:1] + offs, c[:, 1:2] + offs
 
 
+def other_uav_counts(centre: FloatArray, uav_xy: FloatArray, self_id: NDArray[np.int64], learn: Learning,
+                     coverage_radius_m: float) -> FloatArray:
+    """Ktilde (B, R, R): per cell of each observer's grid, how many OTHER UAVs' discs hold its centre."""
+    cx, cy = cell_centres(centre, learn)  # (B, R)
+    xy = np.asarray(uav_xy, dtype=np.float64)
+    dx2 = (cx[:, None, :] - xy[None, :, 0, None]) ** 2  # (B, K, R)
+    dy2 = (cy[:, None, :] - xy[None, :, 1, None]) ** 2
+    others = np.arange(xy.shape[0])[None, :] != np.asarray(self_id).reshape(-1, 1)  # (B, K)
+    jc = (xy[None, :, 1] - cy[:, 0:1]) / learn.sight_m
+    return _cover_counts(dx2, dy2, jc, others, coverage_radius_m, learn)
+
+
+def inside_area(centre: FloatArray, learn: Learning, area: Area) -> NDArray[np.bool_]:
+    """(B, R, R): cells whose centre lies in the area (SPEC §1.7: the others are 0, no penalty)."""
+    cx, cy = cell_centres(centre, learn)
+    in_x = (cx >= 0.0) & (cx <= area.width_m)
+    in_y = (cy >= 0.0) & (cy <= area.height_m)
+    return in_x[:, :, None] & in_y[:, None, :]
+
+
 def observe(square: FloatArray, centre: FloatArray, uav_xy: FloatArray, self_id: NDArray[np.int64],
             learn: Learning, area: Area, coverage_radius_m: float) -> NDArray[np.float32]:
     """Network input O / Phi_u, shape (B, R, R) float32.
@@ -31,17 +51,9 @@ def observe(square: FloatArray, centre: FloatArray, uav_xy: FloatArray, self_id:
     o_ij <- o_ij - Phi_u * #{k' != self : ||centre_ij - p_k'|| <= r_c}; cells whose centre lies
     outside the area are 0 with no penalty.
     """
-    cx, cy = cell_centres(centre, learn)  # (B, R)
-    xy = np.asarray(uav_xy, dtype=np.float64)
-    dx2 = (cx[:, None, :] - xy[None, :, 0, None]) ** 2  # (B, K, R)
-    dy2 = (cy[:, None, :] - xy[None, :, 1, None]) ** 2
-    others = np.arange(xy.shape[0])[None, :] != np.asarray(self_id).reshape(-1, 1)  # (B, K)
-    jc = (xy[None, :, 1] - cy[:, 0:1]) / learn.sight_m
-    count = _cover_counts(dx2, dy2, jc, others, coverage_radius_m, learn)
+    count = other_uav_counts(centre, uav_xy, self_id, learn, coverage_radius_m)
     o = np.asarray(square, dtype=np.float64) - learn.overlap_penalty * count
-    in_x = (cx >= 0.0) & (cx <= area.width_m)
-    in_y = (cy >= 0.0) & (cy <= area.height_m)
-    o *= in_x[:, :, None] & in_y[:, None, :]
+    o *= inside_area(centre, learn, area)
     return (o / learn.overlap_penalty).astype(np.float32)
 
 

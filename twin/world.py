@@ -138,3 +138,16 @@ def square_sums(static: WorldStatic, state: WorldState, centres: FloatArray) -> 
     phi = sn.service_requirement_at(static.field, state.sensors, hits.point[ok])
     sums: FloatArray = np.bincount(flat, weights=phi, minlength=c.shape[0] * r * r).astype(np.float64)
     return sums.reshape(c.shape[0], r, r)
+
+
+def urgency_grid(static: WorldStatic, state: WorldState, cell_m: float = 10.0) -> FloatArray:
+    """Mean staleness phi of the sensors in each cell of a cell_m grid over the area, (nx, ny) (0 if empty)."""
+    area = static.scenario.area
+    nx, ny = int(np.ceil(area.width_m / cell_m)), int(np.ceil(area.height_m / cell_m))
+    ix = np.minimum((static.field.x_m // cell_m).astype(np.int64), nx - 1)
+    iy = np.minimum((static.field.y_m // cell_m).astype(np.int64), ny - 1)
+    flat = ix * ny + iy
+    total = np.bincount(flat, weights=state.sensors.staleness, minlength=nx * ny)
+    count = np.bincount(flat, minlength=nx * ny)
+    grid: FloatArray = np.divide(total, count, out=np.zeros(nx * ny), where=count > 0)
+    return grid.reshape(nx, ny)

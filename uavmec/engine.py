@@ -1,0 +1,184 @@
+"""The in-process engine: world, K agents, the allocator and the learner in one fast loop.
+
+One path step follows SPEC §1.9's loop: observe, choose, move, run the step's system slots (arrivals,
+collection, per-slot allocation, queues), rewards and next observations, replay, one gradient step,
+target sync, exploration decay. Every random draw comes from a per-component stream of the seed
+(`uavmec.streams`), so the same scenario and seed give the same run here and in the distributed
+runtime, which calls the same functions.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from agents.edge import serve
+from agents.pilot import POLICIES, PolicyName, agent_streams, decide, needs_square, observation_of
+from agents.policy import Policy
+from cloud.learner import Learner
+from cloud.lyapunov import ALLOCATORS
+from twin import world as w
+from twin.kinematics import waypoints
+from uavmec.books import Books
+from uavmec.config import Scenario
+from uavmec.runlog import RunLog
+from uavmec.streams import Stream, rng, torch_seed
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a scenario (what `uavmec sim` and `uavmec up` take besides the scenario)."""
+
+    slots: int = 10_000
+    """system slots to run (the paper's runs: 10000, or 3000 for Fig. 5)."""
+    policy: PolicyName = "dqn"
+    alloc: str = "lyapunov"
+    """a key of cloud.lyapunov.ALLOCATORS."""
+    learn: bool = True
+    """dqn only: train online (False evaluates the loaded network greedily, without exploration)."""
+    load_model: Path | None = None
+    save_model: Path | None = None
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.slots < 1:
+            raise ValueError(f"slots must be >= 1, got {self.slots}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
+        if self.alloc not in ALLOCATORS:
+            raise ValueError(f"alloc must be one of {tuple(ALLOCATORS)}, got {self.alloc!r}")
+        if self.load_model is not None and self.policy != "dqn":
+            raise ValueError("--load-model needs --policy dqn")
+        if not self.learn and self.load_model is None and self.policy == "dqn":
+            raise ValueError("evaluating a DQN without learning needs --load-model")
+
+
+class RunResult(NamedTuple):
+    """What a run leaves: the per-slot log, the final world, the books and learner figures."""
+
+    log: RunLog
+    static: w.WorldStatic
+    final: w.WorldState
+    books: Books
+    train_steps: int
+    mean_loss: float
+    wall_s: float
+
+
+def make_learner(scn: Scenario, load_model: Path | None) -> Learner:
+    """The central learner, seeded from the run's streams; resumed from a checkpoint if given."""
+    learner = Learner(scn.learning, init_seed=torch_seed(scn.seed, Stream.LEARNER_INIT),
+                      rng=rng(scn.seed, Stream.LEARNER_SAMPLING))
+    if load_model is not None:
+        learner.load(load_model)
+    return learner
+
+
+def allocator_for(scn: Scenario, name: str) -> Callable[[FloatArray, FloatArray], object]:
+    """(Q, Gamma) -> Allocation with the scenario's parameters and w_k = 1/K."""
+    fn = ALLOCATORS[name]
+    k = scn.fleet.count
+    weights = np.full(k, 1.0 / k)
+
+    def alloc(queue_bits: FloatArray, gain: FloatArray) -> object:
+        return fn(queue_bits, gain, scn.lyapunov.V, weights=weights, compute=scn.compute, radio=scn.radio,
+                  slot_s=scn.slot_s, control=scn.lyapunov)
+
+    return alloc
+
+
+class Transition(NamedTuple):
+    """A path step's experience waiting for its next observation o(t_p + 1)."""
+
+    obs: NDArray[np.float32]
+    obs_ids: NDArray[np.int64] | None
+    """replay frame ids of `obs` when it is already stored (as the previous transition's o')."""
+    actions: NDArray[np.int64]
+    rewards: FloatArray
+    """bits collected over the step / reward_scale_bits (SPEC §1.8)."""
+
+
+def learn_step(learner: Learner, tr: Transition, next_obs: NDArray[np.float32],
+               path_steps: int) -> tuple[NDArray[np.int64], float | None]:
+    """SPEC §1.9 steps 6-8: push K transitions (o, j, rew, o'), one gradient step (alpha counts path
+    steps t_p >= 1). Returns the frame ids of o' (the next transition's o: frames are stored once)
+    and the loss (None during warm-up)."""
+    ids = learner.memory.push_transitions(None if tr.obs_ids is not None else tr.obs, tr.actions, tr.rewards,
+                                          next_obs, obs_ids=tr.obs_ids)
+    stats = learner.train_step(alpha_step=path_steps)
+    return ids, None if stats is None else stats.loss
+
+
+def run(scn: Scenario, opts: RunOptions) -> RunResult:
+    """Run `opts.slots` system slots of the scenario in this process."""
+    t0 = time.perf_counter()
+    k, sps = scn.fleet.count, scn.fleet.slots_per_step
+    static, state, streams = w.make_world(scn)
+    agents = [agent_streams(scn.seed, i) for i in range(k)]
+    ids = np.arange(k)
+    dqn = opts.policy == "dqn"
+    learner = make_learner(scn, opts.load_model) if dqn else None
+    net = Policy(scn.learning, sps, net=learner.online) if learner is not None else None
+    learning = dqn and opts.learn
+    alloc = allocator_for(scn, opts.alloc)
+    weights = np.full(k, 1.0 / k)
+    log = RunLog.empty(opts.slots, k)
+    queue = np.zeros(k, dtype=np.int64)
+    processed = offloaded = 0
+    losses: list[float] = []
+    pending: Transition | None = None
+    obs_ids: NDArray[np.int64] | None = None
+    bar = tqdm(total=opts.slots, disable=not opts.progress, unit="slot", desc=f"sim {opts.policy}")
+    slot = step = 0
+    while slot < opts.slots:
+        square = w.square_sums(static, state, state.uav_xy) if needs_square(opts.policy) else None
+        obs = observation_of(square, state.uav_xy, ids, scn) if dqn and square is not None else None
+        if pending is not None and learner is not None and obs is not None:
+            obs_ids, loss = learn_step(learner, pending, obs, step)  # steps 6-8 for the previous path step
+            losses += [] if loss is None else [loss]
+        choice = decide(opts.policy, step, square, obs, state.uav_xy, ids, scn, agents, net,
+                        explore_on=opts.learn)
+        state = w.move_uavs(static, state, waypoints(state.uav_xy, choice.actions, scn.fleet.step_m, scn.area),
+                            streams)
+        collected = np.zeros(k, dtype=np.int64)
+        n = min(sps, opts.slots - slot)
+        for _ in range(n):
+            out = w.run_slot(static, state, streams)
+            state = out.state
+            a = alloc(queue.astype(np.float64), out.gain)
+            served = serve(queue, out.collected_bits, a.f_hz, a.p_w, a.share, out.gain, scn.compute,
+                           scn.radio, scn.slot_s)
+            queue = served.queue_bits
+            processed += int(served.processed_bits.sum())
+            offloaded += int(served.offloaded_bits.sum())
+            collected += out.collected_bits
+            log.record(slot, out.urgency, state.uav_xy, choice.actions, queue, served.power_w, weights,
+                       out.collected_bits, out.gain, a)
+            slot += 1
+        bar.update(n)
+        if learning and choice.observation is not None:
+            pending = Transition(choice.observation, obs_ids, choice.actions,
+                                 collected / scn.learning.reward_scale_bits)
+        step += 1
+        if opts.progress and step % 20 == 0:
+            bar.set_postfix(urgency=f"{log.urgency[slot - 1]:.1f}", queue=f"{log.queue_bits[slot - 1].mean():.3g}")
+    if pending is not None and learner is not None:  # the last step's transition, as Alg. 1 would
+        last = observation_of(w.square_sums(static, state, state.uav_xy), state.uav_xy, ids, scn)
+        _, loss = learn_step(learner, pending, last, step)
+        losses += [] if loss is None else [loss]
+    bar.close()
+    state = w.flush(static, state, streams)
+    books = Books(state.generated_bits, w.sensor_buffer_bits(state), int(queue.sum()), processed, offloaded)
+    if opts.save_model is not None and learner is not None:
+        learner.save(opts.save_model)
+    return RunResult(log, static, state, books, learner.grad_steps if learner is not None else 0,
+                     float(np.mean(losses)) if losses else float("nan"), time.perf_counter() - t0)

@@ -1,0 +1,36 @@
+"""`uavmec sim`: run the engine and write the run's files."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from agents.policy import configure_torch
+from twin.world import urgency_grid
+from uavmec.config import Scenario, save_scenario
+from uavmec.engine import RunOptions, RunResult, run
+from uavmec.runlog import summarize, write_outputs
+
+
+def options_from_args(args: argparse.Namespace) -> RunOptions:
+    return RunOptions(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval,
+                      load_model=args.load_model, save_model=args.save_model, progress=not args.quiet)
+
+
+def run_meta(scn: Scenario, opts: RunOptions, result: RunResult) -> dict[str, Any]:
+    """The run's identity in summary.json."""
+    return {"seed": scn.seed, "policy": opts.policy, "alloc": opts.alloc, "V": scn.lyapunov.V,
+            "discount": scn.learning.discount, "sight_m": scn.learning.sight_m,
+            "alpha_balance": scn.learning.alpha_balance, "learn": opts.learn and opts.policy == "dqn",
+            "train_steps": result.train_steps, "mean_loss": result.mean_loss}
+
+
+def simulate(scn: Scenario, args: argparse.Namespace) -> dict[str, Any]:
+    configure_torch(1)
+    opts = options_from_args(args)
+    result = run(scn, opts)
+    summary = summarize(result.log, result.books, run_meta(scn, opts, result), result.wall_s)
+    write_outputs(args.out, result.log, summary, urgency_grid(result.static, result.final),
+                  (scn.area.width_m, scn.area.height_m), pictures=not args.no_pictures)
+    save_scenario(scn, args.out / "scenario.toml")
+    return summary
