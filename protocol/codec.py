@@ -1,0 +1,121 @@
+"""The one codec: bytes <-> messages, with validation and typed errors; never an untyped exception.
+
+`decode` raises only `ProtocolError`, whose `kind` says what was wrong (services count rejections by
+kind): malformed (not JSON / not a blob), schema (missing or mistyped field), range (value out of
+its range), non_finite (NaN or inf), version (another schema version), oversized, checksum.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from typing import Literal, TypeVar
+
+import msgspec
+
+from protocol.messages import (
+    Experience,
+    Invalid,
+    Message,
+    SensorSquare,
+    UrgencyMap,
+    WeightsHeader,
+)
+
+ErrorKind = Literal["malformed", "schema", "range", "non_finite", "version", "oversized", "checksum"]
+ERROR_KINDS: tuple[ErrorKind, ...] = ("malformed", "schema", "range", "non_finite", "version", "oversized",
+                                      "checksum")
+
+M = TypeVar("M", bound=Message)
+
+MAX_JSON_BYTES = 64 * 1024
+"""Default cap on a JSON message (lists of up to 250 UAVs fit several times over)."""
+MAX_GRID_JSON_BYTES = 4 * 1024 * 1024
+"""Cap for messages carrying a grid (a 512 x 512 float64 grid in base64 is 2.8 MB)."""
+MAX_WEIGHTS_BYTES = 64 * 1024 * 1024
+_GRID_TYPES: tuple[type[Message], ...] = (SensorSquare, Experience, UrgencyMap)
+_WEIGHTS_MAGIC = b"UMW1"
+_encoder = msgspec.json.Encoder()
+_decoders: dict[type[Message], msgspec.json.Decoder[Message]] = {}
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+    def __init__(self, kind: ErrorKind, detail: str) -> None:
+        super().__init__(f"{kind}: {detail}")
+        self.kind: ErrorKind = kind
+        self.detail = detail
+
+
+def max_bytes(cls: type[Message]) -> int:
+    return MAX_GRID_JSON_BYTES if cls in _GRID_TYPES else MAX_JSON_BYTES
+
+
+def encode(msg: Message) -> bytes:
+    """JSON bytes of a message (already valid: messages check themselves when built)."""
+    return _encoder.encode(msg)
+
+
+def decode(data: bytes | bytearray | memoryview, cls: type[M]) -> M:
+    """Parse and validate `data` as a `cls`; raises ProtocolError and nothing else."""
+    raw = bytes(data)
+    limit = max_bytes(cls)
+    if len(raw) > limit:
+        raise ProtocolError("oversized", f"{cls.__name__} payload of {len(raw)} bytes exceeds {limit}")
+    dec = _decoders.get(cls)
+    if dec is None:
+        dec = _decoders[cls] = msgspec.json.Decoder(cls)
+    try:
+        msg = dec.decode(raw)
+    except msgspec.DecodeError as err:
+        raise ProtocolError(_kind_of(err), f"{cls.__name__}: {err}") from None
+    except (Invalid, ValueError, TypeError, OverflowError) as err:  # pragma: no cover - msgspec wraps these
+        raise ProtocolError("range", f"{cls.__name__}: {err}") from None
+    if msg.schema_version != cls.VERSION:
+        raise ProtocolError("version", f"{cls.__name__} schema version {msg.schema_version}, "
+                                       f"this build speaks {cls.VERSION}")
+    return msg  # type: ignore[return-value]
+
+
+def _kind_of(err: msgspec.DecodeError) -> ErrorKind:
+    text = str(err)
+    if not isinstance(err, msgspec.ValidationError):
+        return "malformed"
+    if "finite" in text or "Number out of range" in text:
+        return "non_finite"
+    if "Expected `" in text and ("` >=" in text or "` <=" in text or "` >" in text or "` <" in text):
+        return "range"
+    if any(s in text for s in ("entries", "bytes", "sum to", "must")):
+        return "range"
+    return "schema"
+
+
+# ---------------------------------------------------------------------------------------------
+# Weight blobs: b"UMW1" + uint32 header length + WeightsHeader JSON + payload
+
+
+def encode_weights(version: int, payload: bytes, fmt: str) -> bytes:
+    """A weight broadcast: versioned, with the payload's SHA-256."""
+    header = encode(WeightsHeader(version=version, format=fmt, nbytes=len(payload),
+                                  sha256=hashlib.sha256(payload).hexdigest()))
+    return _WEIGHTS_MAGIC + struct.pack("<I", len(header)) + header + payload
+
+
+def decode_weights(data: bytes | bytearray | memoryview) -> tuple[WeightsHeader, bytes]:
+    """(header, payload) of a weight broadcast; ProtocolError on any defect, checksum included."""
+    raw = bytes(data)
+    if len(raw) > MAX_WEIGHTS_BYTES:
+        raise ProtocolError("oversized", f"weight blob of {len(raw)} bytes exceeds {MAX_WEIGHTS_BYTES}")
+    if len(raw) < 8 or raw[:4] != _WEIGHTS_MAGIC:
+        raise ProtocolError("malformed", "not a uavmec weight blob")
+    (n,) = struct.unpack("<I", raw[4:8])
+    if n > MAX_JSON_BYTES or 8 + n > len(raw):
+        raise ProtocolError("malformed", "weight blob header length is wrong")
+    header = decode(raw[8:8 + n], WeightsHeader)
+    payload = raw[8 + n:]
+    if len(payload) != header.nbytes:
+        raise ProtocolError("malformed", f"weight payload has {len(payload)} bytes, header says {header.nbytes}")
+    if hashlib.sha256(payload).hexdigest() != header.sha256:
+        raise ProtocolError("checksum", "weight payload does not match its SHA-256")
+    return header, payload

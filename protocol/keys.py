@@ -1,0 +1,134 @@
+"""The Zenoh key space of a run, built in one place: `uavmec/<run-id>/...`.
+
+    uavmec/<run>/meta                      RunMeta (also served by a queryable)
+    uavmec/<run>/twin/slot                 WorldSlot: the slot clock, gains, urgency
+    uavmec/<run>/twin/map                  UrgencyMap (coarse, for viewers and reports)
+    uavmec/<run>/uav/<k>/collect           Collection: bits uploaded to UAV k this slot
+    uavmec/<run>/uav/<k>/square            SensorSquare: Phi sums of UAV k's observation square
+    uavmec/<run>/uav/<k>/pose              UavPose: the flight controller's state
+    uavmec/<run>/uav/<k>/action            AgentAction: agent k's path-step decision
+    uavmec/<run>/uav/<k>/telemetry         AgentTelemetry: queue, powers, applied decision
+    uavmec/<run>/uav/<k>/experience        Experience (o, a, r, o')
+    uavmec/<run>/cloud/alloc               Allocation (f, p, a) for every UAV
+    uavmec/<run>/cloud/policy              PolicyReady: which weights act at a path step
+    uavmec/<run>/cloud/weights             weight blob (binary)
+    uavmec/<run>/health/<service>          Health counters of a service
+    uavmec/<run>/alive/<service>           liveliness tokens (twin, cloud, agent-<k>)
+
+UAV k is 0-based here (MAVLink system ids are k + 1). Per-UAV keys let the access-control profile
+allow an agent to publish only under its own `uav/<k>/`.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "uavmec"
+_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_SERVICE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+MAX_UAVS = 250
+
+
+def check_run_id(run_id: str) -> str:
+    """A run id is 1-64 characters of letters, digits, '_' and '-' (no key-expression syntax)."""
+    if not _RUN_ID.match(run_id):
+        raise ValueError(f"invalid run id {run_id!r}: use 1-64 letters, digits, '_' or '-'")
+    return run_id
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Every key expression of one run."""
+
+    run_id: str
+
+    def __post_init__(self) -> None:
+        check_run_id(self.run_id)
+
+    @property
+    def root(self) -> str:
+        return f"{ROOT}/{self.run_id}"
+
+    @property
+    def all(self) -> str:
+        """Everything of the run (what a recorder subscribes to)."""
+        return f"{self.root}/**"
+
+    @property
+    def meta(self) -> str:
+        return f"{self.root}/meta"
+
+    @property
+    def world_slot(self) -> str:
+        return f"{self.root}/twin/slot"
+
+    @property
+    def urgency_map(self) -> str:
+        return f"{self.root}/twin/map"
+
+    @property
+    def alloc(self) -> str:
+        return f"{self.root}/cloud/alloc"
+
+    @property
+    def policy(self) -> str:
+        return f"{self.root}/cloud/policy"
+
+    @property
+    def weights(self) -> str:
+        return f"{self.root}/cloud/weights"
+
+    def uav(self, k: int, topic: str) -> str:
+        """uav/<k>/<topic> for topic in UAV_TOPICS; '*' as k gives the wildcard over UAVs."""
+        if topic not in UAV_TOPICS:
+            raise ValueError(f"unknown UAV topic {topic!r}")
+        return f"{self.root}/uav/{_uav_part(k)}/{topic}"
+
+    def health(self, service: str) -> str:
+        return f"{self.root}/health/{_service(service)}"
+
+    def alive(self, service: str) -> str:
+        return f"{self.root}/alive/{_service(service)}"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.root}/alive/*"
+
+    def uav_of(self, key: str) -> int | None:
+        """The UAV index in a `uav/<k>/...` key of this run, or None."""
+        prefix = f"{self.root}/uav/"
+        if not key.startswith(prefix):
+            return None
+        part = key[len(prefix):].split("/", 1)[0]
+        return int(part) if part.isdigit() else None
+
+    def topic_of(self, key: str) -> str:
+        """The key relative to the run root, with UAV ids replaced by '*' ('uav/*/pose', 'cloud/alloc')."""
+        rel = key[len(self.root) + 1:] if key.startswith(self.root + "/") else key
+        parts = rel.split("/")
+        if len(parts) >= 3 and parts[0] == "uav":
+            parts[1] = "*"
+        return "/".join(parts)
+
+
+UAV_TOPICS = ("collect", "square", "pose", "action", "telemetry", "experience")
+
+
+def agent_service(k: int) -> str:
+    """Service name of agent k (liveliness token, health key)."""
+    return f"agent-{_uav_part(k)}"
+
+
+def _uav_part(k: int | str) -> str:
+    if k == "*":
+        return "*"
+    if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < MAX_UAVS:
+        raise ValueError(f"UAV index must be an int in 0..{MAX_UAVS - 1}, got {k!r}")
+    return str(k)
+
+
+def _service(name: str) -> str:
+    if not _SERVICE.match(name):
+        raise ValueError(f"invalid service name {name!r}")
+    return name

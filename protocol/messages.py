@@ -1,0 +1,325 @@
+"""Every message that crosses a process boundary: typed, versioned structs with units in their names.
+
+JSON on the wire (msgspec), one JSON Schema per message (`protocol.schema`), which the recorder puts
+on its MCAP channels and the contract tests pin. Arrays of one value per UAV are JSON lists; large
+grids are little-endian bytes (base64 in JSON) with their shape beside them. Every struct checks
+itself on construction and on decode (`__post_init__`): a sender cannot build a bad message and a
+receiver never sees one.
+
+Bump a message's `VERSION` when its meaning or required fields change; receivers reject other
+versions (`protocol.codec.ProtocolError`, kind "version"). Unknown extra fields are ignored, so
+adding an optional field is compatible.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from protocol.keys import MAX_UAVS
+
+NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
+NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
+UavId = Annotated[int, msgspec.Meta(ge=0, lt=MAX_UAVS)]
+Count = Annotated[int, msgspec.Meta(ge=1, le=MAX_UAVS)]
+Action = Annotated[int, msgspec.Meta(ge=0, le=8)]
+Grid = Annotated[int, msgspec.Meta(ge=1, le=512)]
+Share = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+Slot = NonNegInt
+
+
+class Invalid(ValueError):
+    """A message whose values are out of range or inconsistent (raised by __post_init__)."""
+
+
+class Message(msgspec.Struct, kw_only=True, frozen=True):
+    """Base of every message: its schema version travels with it."""
+
+    VERSION: ClassVar[int] = 1
+    schema_version: int = 1
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise Invalid(f"{name} is not finite")
+            if isinstance(value, list) and value and isinstance(value[0], float) and not all(
+                    math.isfinite(v) for v in value):
+                raise Invalid(f"{name} has a non-finite entry")
+        self.check()
+
+    def check(self) -> None:
+        """Cross-field checks of a message type."""
+
+
+def _same_length(msg: Message, n: int, *names: str) -> None:
+    for name in names:
+        if len(getattr(msg, name)) != n:
+            raise Invalid(f"{name} has {len(getattr(msg, name))} entries, expected {n}")
+
+
+def pack_array(a: NDArray[np.generic], dtype: str) -> bytes:
+    """Little-endian bytes of `a` as `dtype` ('<f8', '<f4')."""
+    return np.ascontiguousarray(a, dtype=dtype).tobytes()
+
+
+def unpack_array(data: bytes, dtype: str, shape: tuple[int, ...]) -> NDArray[np.generic]:
+    """Inverse of pack_array; raises Invalid on a size mismatch or a non-finite value."""
+    n = int(np.prod(shape))
+    size = np.dtype(dtype).itemsize
+    if len(data) != n * size:
+        raise Invalid(f"array payload has {len(data)} bytes, expected {n * size} for shape {shape}")
+    a = np.frombuffer(data, dtype=dtype).reshape(shape)
+    if not np.all(np.isfinite(a)):
+        raise Invalid("array payload has a non-finite value")
+    return a
+
+
+# ---------------------------------------------------------------------------------------------
+# Run
+
+
+class RunMeta(Message, frozen=True, kw_only=True):
+    """What a run is: published at start and served to late joiners."""
+
+    run_id: str
+    uavmec_version: str
+    seed: NonNegInt
+    uavs: Count
+    slots: Annotated[int, msgspec.Meta(ge=1)]
+    policy: Literal["dqn", "random", "greedy", "hover"]
+    alloc: Literal["lyapunov", "even", "edge", "offload", "maxload"]
+    mode: Literal["lockstep", "realtime"]
+    speed: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0
+    learn: bool = True
+    scenario_toml: str
+    """the full scenario (uavmec.config), as `save_scenario` writes it."""
+    started_unix_ns: NonNegInt
+
+
+# ---------------------------------------------------------------------------------------------
+# Twin -> everyone
+
+
+class WorldSlot(Message, frozen=True, kw_only=True):
+    """The twin ran slot `slot`: the clock, every UAV's channel gain and the world's totals."""
+
+    slot: Slot
+    step: NonNegInt
+    sim_time_s: NonNeg
+    """end of the slot, seconds since the run began."""
+    urgency: NonNeg
+    """(1/L) sum phi after the slot."""
+    gain: list[NonNeg]
+    """Gamma_k(t), linear, one per UAV (known before the slot's decision)."""
+    generated_bits: NonNegInt
+    sensor_buffer_bits: NonNegInt
+    live: list[bool]
+    """which agents the twin counts as live this slot."""
+
+    def check(self) -> None:
+        if not 1 <= len(self.gain) <= MAX_UAVS:
+            raise Invalid("gain must have 1..250 entries")
+        _same_length(self, len(self.gain), "live")
+
+
+class Collection(Message, frozen=True, kw_only=True):
+    """What UAV `uav_id` received from its sensors in slot `slot`."""
+
+    slot: Slot
+    uav_id: UavId
+    collected_bits: NonNegInt
+    """A_u,k(t)."""
+    gain: NonNeg
+    """Gamma_k(t)."""
+    cloud_distance_m: NonNeg
+
+
+class SensorSquare(Message, frozen=True, kw_only=True):
+    """The sensor data of UAV `uav_id`'s observation square at path step `step` (Alg. 3 input).
+
+    Its size depends on the grid, never on the number of sensors.
+    """
+
+    step: NonNegInt
+    uav_id: UavId
+    centre_x_m: float
+    centre_y_m: float
+    sight_m: Annotated[float, msgspec.Meta(gt=0.0)]
+    grid: Grid
+    phi_sum: bytes
+    """(grid, grid) float64 little-endian: sum of Phi_l = lam_l phi_l over the sensors in each cell
+    (i indexes x, j indexes y)."""
+    uav_x_m: list[float]
+    """every UAV's ground position (the penalty needs the others')."""
+    uav_y_m: list[float]
+
+    def check(self) -> None:
+        unpack_array(self.phi_sum, "<f8", (self.grid, self.grid))
+        if not 1 <= len(self.uav_x_m) <= MAX_UAVS or self.uav_id >= len(self.uav_x_m):
+            raise Invalid("uav_x_m must list every UAV, including uav_id")
+        _same_length(self, len(self.uav_x_m), "uav_y_m")
+
+    def phi(self) -> NDArray[np.float64]:
+        out: NDArray[np.float64] = unpack_array(self.phi_sum, "<f8", (self.grid, self.grid)).astype(np.float64)
+        return out
+
+
+class UavPose(Message, frozen=True, kw_only=True):
+    """Flight-controller state of UAV `uav_id` (what MAVLink telemetry says, on Zenoh)."""
+
+    slot: Slot
+    uav_id: UavId
+    x_m: float
+    y_m: float
+    alt_m: NonNeg
+    target_x_m: float
+    target_y_m: float
+    lat_deg: Annotated[float, msgspec.Meta(ge=-90.0, le=90.0)]
+    lon_deg: Annotated[float, msgspec.Meta(ge=-180.0, le=180.0)]
+    rejected_setpoints: NonNegInt = 0
+
+
+class UrgencyMap(Message, frozen=True, kw_only=True):
+    """Mean staleness phi per cell of a coarse grid over the area (for viewers and reports)."""
+
+    slot: Slot
+    cell_m: Annotated[float, msgspec.Meta(gt=0.0)]
+    nx: Grid
+    ny: Grid
+    phi: bytes
+    """(nx, ny) float32 little-endian, cell (i, j) = [i cell_m, (i+1) cell_m) x [j cell_m, ...)."""
+
+    def check(self) -> None:
+        unpack_array(self.phi, "<f4", (self.nx, self.ny))
+
+    def grid(self) -> NDArray[np.float64]:
+        return unpack_array(self.phi, "<f4", (self.nx, self.ny)).astype(np.float64)
+
+
+# ---------------------------------------------------------------------------------------------
+# Agent -> twin / cloud
+
+
+class AgentAction(Message, frozen=True, kw_only=True):
+    """Agent `uav_id`'s decision at path step `step` (the MAVLink setpoint carries the same target)."""
+
+    step: NonNegInt
+    uav_id: UavId
+    action: Action
+    target_x_m: float
+    target_y_m: float
+    epsilon: Share
+    weights_version: NonNegInt
+
+
+class AgentTelemetry(Message, frozen=True, kw_only=True):
+    """Agent `uav_id` after serving slot `slot`: its queue and the decision it applied."""
+
+    slot: Slot
+    uav_id: UavId
+    queue_bits: NonNegInt
+    """Q_k(t + 1)."""
+    processed_bits: NonNegInt
+    offloaded_bits: NonNegInt
+    power_w: NonNeg
+    f_hz: NonNeg
+    p_w: NonNeg
+    share: Share
+    action: Action
+    weights_version: NonNegInt
+    alloc_source: Literal["cloud", "fallback"] = "cloud"
+    """'fallback': no allocation arrived in time; the agent applied its safe rule."""
+    rejected: dict[str, int] = {}
+    """count of rejected inputs by kind since the agent started."""
+
+
+class Experience(Message, frozen=True, kw_only=True):
+    """One transition (o, j, rew, o') of agent `uav_id` at path step `step` (SPEC §1.9 step 6)."""
+
+    step: NonNegInt
+    uav_id: UavId
+    action: Action
+    reward: NonNeg
+    """bits collected over the step / reward_scale_bits."""
+    grid: Grid
+    obs: bytes
+    """(grid, grid) float32 little-endian: the network input o."""
+    next_obs: bytes
+    """o', likewise."""
+
+    def check(self) -> None:
+        unpack_array(self.obs, "<f4", (self.grid, self.grid))
+        unpack_array(self.next_obs, "<f4", (self.grid, self.grid))
+
+    def arrays(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        shape = (self.grid, self.grid)
+        o = unpack_array(self.obs, "<f4", shape).astype(np.float32)
+        return o, unpack_array(self.next_obs, "<f4", shape).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cloud -> agents
+
+
+class Allocation(Message, frozen=True, kw_only=True):
+    """The cloud's decision for slot `slot`: (f, p, a) per UAV (SPEC §1.11)."""
+
+    slot: Slot
+    scheme: Literal["lyapunov", "even", "edge", "offload", "maxload"]
+    f_hz: list[NonNeg]
+    p_w: list[NonNeg]
+    share: list[Share]
+    live: list[bool]
+    """the UAVs the band was shared among (a dead UAV gets share 0)."""
+    objective: float
+
+    def check(self) -> None:
+        if not 1 <= len(self.f_hz) <= MAX_UAVS:
+            raise Invalid("f_hz must have 1..250 entries")
+        _same_length(self, len(self.f_hz), "p_w", "share", "live")
+        if sum(self.share) > 1.0 + 1e-9:
+            raise Invalid(f"shares sum to {sum(self.share)} > 1")
+
+
+class PolicyReady(Message, frozen=True, kw_only=True):
+    """Agents act at path step `step` with weights of version `weights_version` (lock-step)."""
+
+    step: NonNegInt
+    weights_version: NonNegInt
+    grad_steps: NonNegInt
+    loss: float | None = None
+    replay_samples: NonNegInt = 0
+
+
+class WeightsHeader(Message, frozen=True, kw_only=True):
+    """Header of a weight blob (the binary payload follows it on the wire: `protocol.codec`)."""
+
+    version: NonNegInt
+    """the learner's gradient-step count."""
+    format: str
+    nbytes: NonNegInt
+    sha256: Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")]
+
+
+# ---------------------------------------------------------------------------------------------
+# Every service
+
+
+class Health(Message, frozen=True, kw_only=True):
+    """A service's counters: rejected inputs by kind, and what it has done."""
+
+    service: str
+    uptime_s: NonNeg
+    rejected: dict[str, int]
+    counters: dict[str, int] = {}
+
+
+JSON_MESSAGES: tuple[type[Message], ...] = (RunMeta, WorldSlot, Collection, SensorSquare, UavPose, UrgencyMap,
+                                            AgentAction, AgentTelemetry, Experience, Allocation, PolicyReady,
+                                            WeightsHeader, Health)
+"""Every JSON message type (one schema file each)."""
