@@ -17,6 +17,7 @@ from protocol.messages import (
     Experience,
     Invalid,
     Message,
+    NonFinite,
     SensorSquare,
     UrgencyMap,
     WeightsHeader,
@@ -37,6 +38,15 @@ _GRID_TYPES: tuple[type[Message], ...] = (SensorSquare, Experience, UrgencyMap)
 _WEIGHTS_MAGIC = b"UMW1"
 _encoder = msgspec.json.Encoder()
 _decoders: dict[type[Message], msgspec.json.Decoder[Message]] = {}
+
+
+class _Versioned(msgspec.Struct):
+    """Just the schema version of a message (unknown fields ignored), read when a payload fails to decode."""
+
+    schema_version: int = 1
+
+
+_version_decoder = msgspec.json.Decoder(_Versioned)
 
 
 class ProtocolError(ValueError):
@@ -69,7 +79,14 @@ def decode(data: bytes | bytearray | memoryview, cls: type[M]) -> M:
     try:
         msg = dec.decode(raw)
     except msgspec.DecodeError as err:
-        raise ProtocolError(_kind_of(err), f"{cls.__name__}: {err}") from None
+        kind = _kind_of(err)
+        # A payload of another schema version may well lack or mistype fields of this one: say "version",
+        # which is the cause, rather than the "schema" or "range" symptom.
+        other = _other_version(raw, cls) if kind != "malformed" else None
+        if other is not None:
+            raise ProtocolError("version", f"{cls.__name__} schema version {other}, this build speaks "
+                                           f"{cls.VERSION} ({err})") from None
+        raise ProtocolError(kind, f"{cls.__name__}: {err}") from None
     except (Invalid, ValueError, TypeError, OverflowError) as err:  # pragma: no cover - msgspec wraps these
         raise ProtocolError("range", f"{cls.__name__}: {err}") from None
     if msg.schema_version != cls.VERSION:
@@ -78,15 +95,35 @@ def decode(data: bytes | bytearray | memoryview, cls: type[M]) -> M:
     return msg  # type: ignore[return-value]
 
 
+def _other_version(raw: bytes, cls: type[Message]) -> int | None:
+    """The payload's schema_version where it is readable and not `cls.VERSION`, else None."""
+    try:
+        version = _version_decoder.decode(raw).schema_version
+    except msgspec.DecodeError:
+        return None
+    return version if version != cls.VERSION else None
+
+
 def _kind_of(err: msgspec.DecodeError) -> ErrorKind:
-    text = str(err)
+    """The kind of a msgspec decode error.
+
+    A message's own checks (`__post_init__`) raise `Invalid`, which msgspec chains as the cause of its
+    ValidationError: classified by type. msgspec's own errors by their text, without the ` - at `$.path``
+    suffix, in which field names (`nbytes`) must not be mistaken for words of the message.
+    """
     if not isinstance(err, msgspec.ValidationError):
         return "malformed"
-    if "finite" in text or "Number out of range" in text:
+    cause = err.__cause__
+    if isinstance(cause, NonFinite):
         return "non_finite"
-    if "Expected `" in text and ("` >=" in text or "` <=" in text or "` >" in text or "` <" in text):
+    if isinstance(cause, Invalid):
         return "range"
-    if any(s in text for s in ("entries", "bytes", "sum to", "must")):
+    text = str(err).split(" - at `", 1)[0]
+    if cause is not None:  # pragma: no cover - another ValueError/TypeError from a message's checks
+        return "non_finite" if "finite" in text else "range"
+    if text.startswith("Number out of range"):
+        return "non_finite"
+    if text.startswith("Expected `") and any(op in text for op in ("` >= ", "` <= ", "` > ", "` < ")):
         return "range"
     return "schema"
 

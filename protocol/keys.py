@@ -3,6 +3,7 @@
     uavmec/<run>/meta                      RunMeta (also served by a queryable)
     uavmec/<run>/twin/slot                 WorldSlot: the slot clock, gains, urgency
     uavmec/<run>/twin/map                  UrgencyMap (coarse, for viewers and reports)
+    uavmec/<run>/twin/done                 RunDone: the final books
     uavmec/<run>/uav/<k>/collect           Collection: bits uploaded to UAV k this slot
     uavmec/<run>/uav/<k>/square            SensorSquare: Phi sums of UAV k's observation square
     uavmec/<run>/uav/<k>/pose              UavPose: the flight controller's state
@@ -25,14 +26,17 @@ import re
 from dataclasses import dataclass
 
 ROOT = "uavmec"
-_RUN_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-_SERVICE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+_RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_SERVICE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+_UAV_INDEX = re.compile(r"0|[1-9][0-9]{0,2}")
+"""A UAV index as `uav()` writes it: ASCII decimal, no sign, no leading zeros."""
 MAX_UAVS = 250
 
 
 def check_run_id(run_id: str) -> str:
     """A run id is 1-64 characters of letters, digits, '_' and '-' (no key-expression syntax)."""
-    if not _RUN_ID.match(run_id):
+    # fullmatch, not match: '$' also matches before a trailing newline, which would let "run\n" through.
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
         raise ValueError(f"invalid run id {run_id!r}: use 1-64 letters, digits, '_' or '-'")
     return run_id
 
@@ -68,6 +72,10 @@ class Keys:
         return f"{self.root}/twin/map"
 
     @property
+    def done(self) -> str:
+        return f"{self.root}/twin/done"
+
+    @property
     def alloc(self) -> str:
         return f"{self.root}/cloud/alloc"
 
@@ -96,12 +104,19 @@ class Keys:
         return f"{self.root}/alive/*"
 
     def uav_of(self, key: str) -> int | None:
-        """The UAV index in a `uav/<k>/...` key of this run, or None."""
+        """The UAV index in a `uav/<k>/...` key of this run, or None (also for an index `uav()` would not write).
+
+        Keys arrive from the network: only the canonical ASCII form of an index in 0..MAX_UAVS-1 counts
+        (str.isdigit would accept '²', on which int() raises, and '٣', which int() reads as 3).
+        """
         prefix = f"{self.root}/uav/"
         if not key.startswith(prefix):
             return None
         part = key[len(prefix):].split("/", 1)[0]
-        return int(part) if part.isdigit() else None
+        if not _UAV_INDEX.fullmatch(part):
+            return None
+        k = int(part)
+        return k if k < MAX_UAVS else None
 
     def topic_of(self, key: str) -> str:
         """The key relative to the run root, with UAV ids replaced by '*' ('uav/*/pose', 'cloud/alloc')."""
@@ -129,6 +144,6 @@ def _uav_part(k: int | str) -> str:
 
 
 def _service(name: str) -> str:
-    if not _SERVICE.match(name):
+    if not isinstance(name, str) or not _SERVICE.fullmatch(name):
         raise ValueError(f"invalid service name {name!r}")
     return name

@@ -36,6 +36,10 @@ class Invalid(ValueError):
     """A message whose values are out of range or inconsistent (raised by __post_init__)."""
 
 
+class NonFinite(Invalid):
+    """A message with a NaN or infinite value, in a field or inside a packed array (`codec` kind "non_finite")."""
+
+
 class Message(msgspec.Struct, kw_only=True, frozen=True):
     """Base of every message: its schema version travels with it."""
 
@@ -46,10 +50,10 @@ class Message(msgspec.Struct, kw_only=True, frozen=True):
         for name in self.__struct_fields__:
             value = getattr(self, name)
             if isinstance(value, float) and not math.isfinite(value):
-                raise Invalid(f"{name} is not finite")
-            if isinstance(value, list) and value and isinstance(value[0], float) and not all(
-                    math.isfinite(v) for v in value):
-                raise Invalid(f"{name} has a non-finite entry")
+                raise NonFinite(f"{name} is not finite")
+            # Every entry, not only lists whose first entry is a float: [0, nan] must not get through.
+            if isinstance(value, list) and any(isinstance(v, float) and not math.isfinite(v) for v in value):
+                raise NonFinite(f"{name} has a non-finite entry")
         self.check()
 
     def check(self) -> None:
@@ -75,7 +79,7 @@ def unpack_array(data: bytes, dtype: str, shape: tuple[int, ...]) -> NDArray[np.
         raise Invalid(f"array payload has {len(data)} bytes, expected {n * size} for shape {shape}")
     a = np.frombuffer(data, dtype=dtype).reshape(shape)
     if not np.all(np.isfinite(a)):
-        raise Invalid("array payload has a non-finite value")
+        raise NonFinite("array payload has a non-finite value")
     return a
 
 
@@ -116,6 +120,9 @@ class WorldSlot(Message, frozen=True, kw_only=True):
     """(1/L) sum phi after the slot."""
     gain: list[NonNeg]
     """Gamma_k(t), linear, one per UAV (known before the slot's decision)."""
+    uav_x_m: list[float]
+    """every UAV's ground position during the slot (its path-step waypoint)."""
+    uav_y_m: list[float]
     generated_bits: NonNegInt
     sensor_buffer_bits: NonNegInt
     live: list[bool]
@@ -124,7 +131,16 @@ class WorldSlot(Message, frozen=True, kw_only=True):
     def check(self) -> None:
         if not 1 <= len(self.gain) <= MAX_UAVS:
             raise Invalid("gain must have 1..250 entries")
-        _same_length(self, len(self.gain), "live")
+        _same_length(self, len(self.gain), "uav_x_m", "uav_y_m", "live")
+
+
+class RunDone(Message, frozen=True, kw_only=True):
+    """The twin finished: the world's books after the final flush of pending arrivals."""
+
+    slots: NonNegInt
+    generated_bits: NonNegInt
+    sensor_buffer_bits: NonNegInt
+    urgency: NonNeg
 
 
 class Collection(Message, frozen=True, kw_only=True):
@@ -224,6 +240,8 @@ class AgentTelemetry(Message, frozen=True, kw_only=True):
     uav_id: UavId
     queue_bits: NonNegInt
     """Q_k(t + 1)."""
+    collected_bits: NonNegInt
+    """A_u,k(t) the agent received this slot."""
     processed_bits: NonNegInt
     offloaded_bits: NonNegInt
     power_w: NonNeg
@@ -234,7 +252,7 @@ class AgentTelemetry(Message, frozen=True, kw_only=True):
     weights_version: NonNegInt
     alloc_source: Literal["cloud", "fallback"] = "cloud"
     """'fallback': no allocation arrived in time; the agent applied its safe rule."""
-    rejected: dict[str, int] = {}
+    rejected: dict[str, NonNegInt] = {}
     """count of rejected inputs by kind since the agent started."""
 
 
@@ -315,11 +333,11 @@ class Health(Message, frozen=True, kw_only=True):
 
     service: str
     uptime_s: NonNeg
-    rejected: dict[str, int]
-    counters: dict[str, int] = {}
+    rejected: dict[str, NonNegInt]
+    counters: dict[str, NonNegInt] = {}
 
 
-JSON_MESSAGES: tuple[type[Message], ...] = (RunMeta, WorldSlot, Collection, SensorSquare, UavPose, UrgencyMap,
+JSON_MESSAGES: tuple[type[Message], ...] = (RunMeta, WorldSlot, RunDone, Collection, SensorSquare, UavPose, UrgencyMap,
                                             AgentAction, AgentTelemetry, Experience, Allocation, PolicyReady,
                                             WeightsHeader, Health)
 """Every JSON message type (one schema file each)."""
