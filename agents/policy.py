@@ -245,6 +245,33 @@ def decode_weights(data: bytes) -> WeightsBlob:
     return WeightsBlob(state_dict=payload["state_dict"], version=int(payload["version"]))
 
 
+RAW_FORMAT = "uavmec.qnet.f32le/1"
+"""Weight payload for broadcasts: every state_dict tensor, in state_dict order, as float32 little-endian,
+concatenated (no pickling: fast to build and to load, and safe to receive)."""
+
+
+def weights_payload(net: nn.Module) -> bytes:
+    """The network's parameters as a RAW_FORMAT payload (6.7 MB for the default QNetwork)."""
+    parts = [t.detach().cpu().numpy().astype("<f4", copy=False).ravel() for t in net.state_dict().values()]
+    return np.concatenate(parts).tobytes()
+
+
+def load_weights_payload(net: nn.Module, payload: bytes) -> None:
+    """Copy a RAW_FORMAT payload into `net`; ValueError if its size does not fit the architecture."""
+    flat = np.frombuffer(payload, dtype="<f4")
+    sd = net.state_dict()
+    total = sum(t.numel() for t in sd.values())
+    if flat.size != total:
+        raise ValueError(f"weight payload holds {flat.size} values, the network has {total}")
+    if not np.all(np.isfinite(flat)):
+        raise ValueError("weight payload has a non-finite value")
+    out, i = {}, 0
+    for name, t in sd.items():
+        out[name] = torch.from_numpy(flat[i:i + t.numel()].copy()).reshape(t.shape)
+        i += t.numel()
+    net.load_state_dict(out, strict=True)
+
+
 # ---------------------------------------------------------------------------------------------
 # Policy
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from uavmec.config import ConfigError, Scenario, load_scenario
+from uavmec.service import ServiceError, ServiceOptions
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -60,12 +62,170 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_network_args(p: argparse.ArgumentParser, *, run_id_default: str | None = "default") -> None:
+    """How a process joins the Zenoh mesh of a run."""
+    p.add_argument("--run-id", default=run_id_default, help="the run's id (its key space uavmec/<run-id>/...)")
+    p.add_argument("--connect", action="append", default=[], metavar="LOCATOR",
+                   help="Zenoh locator to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=[], metavar="LOCATOR", help="Zenoh locator to listen on")
+    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
+
+
+def add_timing_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--realtime", action="store_true", help="a slot every tau/speed of wall time, never waiting")
+    p.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
+    p.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for the run's services")
+    p.add_argument("--answer-timeout", type=float, default=120.0,
+                   help="lock-step: seconds a live participant may take to answer")
+
+
+def service_options(args: argparse.Namespace) -> ServiceOptions:
+    from uavmec.bus import Endpoints
+
+    if args.speed <= 0:
+        raise ValueError("--speed must be > 0")
+    return ServiceOptions(run_id=args.run_id, endpoints=Endpoints(mode=args.mode, listen=tuple(args.listen),
+                                                                   connect=tuple(args.connect)),
+                          realtime=args.realtime, speed=args.speed, join_timeout_s=args.join_timeout,
+                          answer_timeout_s=args.answer_timeout)
+
+
+def _open_bus(args: argparse.Namespace, service: str):  # type: ignore[no-untyped-def]
+    from protocol.keys import Keys
+    from uavmec.bus import Bus
+
+    opts = service_options(args)
+    return opts, Bus(Keys(opts.run_id), opts.endpoints, service)
+
+
+def _service_setup() -> None:
+    import logging
+    import signal
+
+    from agents.policy import configure_torch
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_torch(1)
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+
+
+def cmd_twin(args: argparse.Namespace) -> int:
+    from twin.service import RunSpec, serve_twin
+
+    _service_setup()
+    scn = scenario_from_args(args)
+    spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
+    opts, bus = _open_bus(args, "twin")
+    with bus:
+        done = serve_twin(scn, spec, opts, bus)
+        time.sleep(0.5)  # let the last samples leave before the session closes
+    print(f"twin: {done.slots} slots, urgency {done.urgency:.2f}")
+    return 0
+
+
+def cmd_cloud(args: argparse.Namespace) -> int:
+    from cloud.service import serve_cloud
+
+    _service_setup()
+    opts, bus = _open_bus(args, "cloud")
+    with bus:
+        serve_cloud(opts, bus, args.load_model, args.save_model)
+        time.sleep(0.3)
+    return 0
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from agents.service import serve_agent
+
+    _service_setup()
+    opts, bus = _open_bus(args, f"agent-{args.id}")
+    with bus:
+        serve_agent(args.id, opts, bus)
+        time.sleep(0.3)
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from uavmec.router import serve_router
+
+    return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.config_json)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from agents.policy import configure_torch
+    from uavmec.launcher import UpOptions, up
+    from uavmec.simulate import options_from_args
+
+    configure_torch(1)
+    if args.speed <= 0:
+        raise ValueError("--speed must be > 0")
+    opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
+                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures)
+    summary = up(scenario_from_args(args), opts)
+    print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
+          f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
+          f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
+    return 0
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    from protocol.schema import export_schemas
+
+    paths = export_schemas(args.dir)
+    print(f"wrote {len(paths)} schemas to {args.dir}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uavmec", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("sim", help="run the whole model in this process (fast, deterministic)")
     add_scenario_args(sim)
     sim.set_defaults(func=cmd_sim)
+
+    upp = sub.add_parser("up", help="run twin, cloud and K agents as separate processes over Zenoh")
+    add_scenario_args(upp)
+    upp.add_argument("--run-id", help="the run's id (default: a fresh one)")
+    upp.add_argument("--connect", action="append", default=[], metavar="LOCATOR",
+                     help="join a Zenoh router (tcp/HOST:PORT) instead of the embedded loopback peers")
+    upp.add_argument("--realtime", action="store_true", help="a slot every tau/speed of wall time, never waiting")
+    upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
+    upp.set_defaults(func=cmd_up)
+
+    tw = sub.add_parser("twin", help="the world service: sensors, channels, slot clock")
+    add_scenario_args(tw)
+    add_network_args(tw)
+    add_timing_args(tw)
+    tw.set_defaults(func=cmd_twin)
+
+    cl = sub.add_parser("cloud", help="the allocator and central learner service")
+    add_network_args(cl)
+    add_timing_args(cl)
+    cl.add_argument("--load-model", type=Path, help="DQN checkpoint to start from")
+    cl.add_argument("--save-model", type=Path, help="write the DQN checkpoint at the end")
+    cl.set_defaults(func=cmd_cloud)
+
+    ag = sub.add_parser("agent", help="one UAV's companion computer")
+    ag.add_argument("--id", type=int, required=True, help="UAV index k (0-based; MAVLink system id k+1)")
+    add_network_args(ag)
+    add_timing_args(ag)
+    ag.set_defaults(func=cmd_agent)
+
+    ro = sub.add_parser("router", help="a Zenoh router (for docker-compose and multi-host runs)")
+    ro.add_argument("--listen", action="append", default=[], metavar="LOCATOR",
+                    help="locator to listen on (default tcp/0.0.0.0:7447)")
+    ro.add_argument("--config-json", type=Path, help="extra Zenoh configuration (JSON5) merged in")
+    ro.set_defaults(func=cmd_router)
+
+    sc = sub.add_parser("schema", help="message schemas")
+    scs = sc.add_subparsers(dest="schema_cmd", required=True)
+    ex = scs.add_parser("export", help="write one JSON Schema file per message")
+    ex.add_argument("dir", type=Path)
+    ex.set_defaults(func=cmd_schema)
     return ap
 
 
@@ -73,7 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         code: int = args.func(args)
-    except (ConfigError, ValueError, FileNotFoundError) as err:
+    except (ConfigError, ValueError, FileNotFoundError, ServiceError, RuntimeError, TimeoutError) as err:
         print(f"uavmec: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,168 @@
+"""`uavmec cloud`: the per-slot allocator and the central learner of the distributed runtime.
+
+Inputs are taken in a fixed order, never arrival order: slot by slot, UAV by UAV. Each slot: the
+twin's gains and every live agent's queue after the previous slot -> (f, p, a) for all UAVs. Each
+path step (DQN): every live agent's experience of the previous step, pushed in UAV order, one
+gradient step, the new weights, and PolicyReady (which weights act at this step).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from agents.policy import RAW_FORMAT, weights_payload
+from cloud.learner import Learner
+from protocol.codec import encode_weights
+from protocol.keys import agent_service
+from protocol.messages import AgentTelemetry, Allocation, Experience, PolicyReady, RunMeta, WorldSlot
+from uavmec.bus import Bus
+from uavmec.config import Scenario
+from uavmec.engine import Transition, allocator_for, learn_step, make_learner
+from uavmec.mailbox import Mailbox, Route
+from uavmec.service import ServiceOptions, fetch_meta, publish_health, scenario_of
+
+log = logging.getLogger("uavmec.cloud")
+
+
+class Cloud:
+    """The cloud service's state and loop."""
+
+    def __init__(self, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus,
+                 load_model: Path | None = None, save_model: Path | None = None) -> None:
+        self.scn, self.meta, self.opts, self.bus = scn, meta, opts, bus
+        self.k = scn.fleet.count
+        self.keys = bus.keys
+        self.mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"),
+                                  "uav/*/telemetry": Route(AgentTelemetry, "slot"),
+                                  "uav/*/experience": Route(Experience, "step")}, self.k)
+        self.alloc = allocator_for(scn, meta.alloc)
+        self.dqn = meta.policy == "dqn"
+        self.learning = self.dqn and meta.learn
+        self.learner: Learner | None = make_learner(scn, load_model) if self.dqn else None
+        self.save_model = save_model
+        self.queue = np.zeros(self.k)
+        self.obs_ids: np.ndarray | None = None
+        self.prev_next_obs: np.ndarray | None = None
+        self.published_version = -1
+        self.weights_blob = b""
+        self.losses: list[float] = []
+
+    def live_ids(self) -> list[int]:
+        alive = self.bus.live()
+        return [i for i in range(self.k) if agent_service(i) in alive]
+
+    def _barrier(self, topic: str, index: int) -> list[int]:
+        """Lock-step: wait for every live agent's entry; real time: take what is there now."""
+        if self.opts.realtime:
+            self.mail.drain()
+        else:
+            ok = self.mail.wait(lambda: self.mail.have(topic, index, self.live_ids()), self.opts.answer_timeout_s)
+            if not ok:
+                log.warning("cloud: %s %d incomplete after %.0f s", topic, index, self.opts.answer_timeout_s)
+        return [i for i in range(self.k) if self.mail.get(topic, index, i) is not None]
+
+    # -- learning --------------------------------------------------------------------------------
+    def publish_weights(self) -> None:
+        if self.learner is None:
+            return
+        version = self.learner.grad_steps
+        if version != self.published_version:
+            self.weights_blob = encode_weights(version, weights_payload(self.learner.online), RAW_FORMAT)
+            self.bus.publish_bytes(self.keys.weights, self.weights_blob)
+            self.published_version = version
+
+    def learn(self, step: int) -> None:
+        """Experiences of path step `step - 1` from every live agent, in UAV order; one gradient step."""
+        assert self.learner is not None
+        got = self._barrier("uav/*/experience", step - 1)
+        if got:
+            msgs = [self.mail.get("uav/*/experience", step - 1, i) for i in got]
+            pairs = [m.arrays() for m in msgs]
+            obs = np.stack([p[0] for p in pairs])
+            nxt = np.stack([p[1] for p in pairs])
+            # Reuse stored frames when o is the previous step's o' (the engine stores each frame once).
+            same = (self.prev_next_obs is not None and self.obs_ids is not None
+                    and self.prev_next_obs.shape == obs.shape and np.array_equal(self.prev_next_obs, obs))
+            tr = Transition(obs, self.obs_ids if same else None, np.array([m.action for m in msgs], dtype=np.int64),
+                            np.array([m.reward for m in msgs]))
+            self.obs_ids, loss = learn_step(self.learner, tr, nxt, step)
+            self.prev_next_obs = nxt
+            if loss is not None:
+                self.losses.append(loss)
+        self.mail.done_with("uav/*/experience", step - 1)
+
+    def policy_ready(self, step: int) -> None:
+        self.publish_weights()
+        grad = self.learner.grad_steps if self.learner is not None else 0
+        self.bus.publish(self.keys.policy, PolicyReady(
+            step=step, weights_version=max(self.published_version, 0), grad_steps=grad,
+            loss=self.losses[-1] if self.losses else None,
+            replay_samples=len(self.learner.memory) if self.learner is not None else 0))
+
+    # -- allocation ------------------------------------------------------------------------------
+    def allocate(self, slot: int) -> None:
+        if not self.opts.realtime:
+            self.mail.wait(lambda: self.mail.get("twin/slot", slot) is not None, self.opts.answer_timeout_s)
+        else:
+            self.mail.wait(lambda: self.mail.get("twin/slot", slot) is not None, 10 * self.scn.slot_s / self.opts.speed)
+        world = self.mail.get("twin/slot", slot)
+        if world is None:
+            log.warning("cloud: no clock for slot %d", slot)
+            return
+        if slot > 0:
+            for i in self._barrier("uav/*/telemetry", slot - 1):
+                self.queue[i] = self.mail.get("uav/*/telemetry", slot - 1, i).queue_bits
+            self.mail.done_with("uav/*/telemetry", slot - 1)
+        live = np.array(world.live, dtype=bool)
+        a = self.alloc(self.queue.copy(), np.array(world.gain))
+        self.bus.publish(self.keys.alloc, Allocation(
+            slot=slot, scheme=self.meta.alloc, f_hz=[float(v) for v in a.f_hz],  # type: ignore[attr-defined]
+            p_w=[float(v) for v in a.p_w], share=[float(v) for v in a.share],  # type: ignore[attr-defined]
+            live=[bool(v) for v in live], objective=float(a.objective)))  # type: ignore[attr-defined]
+        self.mail.done_with("twin/slot", slot)
+
+    def run(self) -> None:
+        sps = self.scn.fleet.slots_per_step
+        self.policy_ready(0)
+        for slot in range(self.meta.slots):
+            if slot % sps == 0 and slot > 0:
+                step = slot // sps
+                if self.learning:
+                    self.learn(step)
+                self.policy_ready(step)
+            self.allocate(slot)
+            if slot % 100 == 0:
+                publish_health(self.bus, {"slot": slot, "grad_steps": self.learner.grad_steps if self.learner else 0})
+        if self.learning:
+            self.learn(-(-self.meta.slots // sps))  # the last step's transition, as the engine does
+        if self.save_model is not None and self.learner is not None:
+            self.learner.save(self.save_model)
+
+
+def serve_cloud(opts: ServiceOptions, bus: Bus, load_model: Path | None = None,
+                save_model: Path | None = None) -> None:
+    """Join a run (its meta from the twin), then allocate and learn until its last slot."""
+    keys = bus.keys
+    for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.uav("*", "experience")):
+        bus.subscribe(key)
+    bus.watch_liveliness()
+    meta = fetch_meta(bus, opts.join_timeout_s)
+    cloud = Cloud(scenario_of(meta), meta, opts, bus, load_model, save_model)
+
+    def on_weights_query(query: zenoh.Query) -> None:
+        if cloud.weights_blob:
+            query.reply(keys.weights, cloud.weights_blob)
+
+    queryable = bus.session.declare_queryable(keys.weights, on_weights_query)
+    bus.announce("cloud")
+    # Lock-step: every agent must see the first weights, so wait until they are all up.
+    bus.wait_live([agent_service(i) for i in range(cloud.k)], opts.join_timeout_s)
+    t0 = time.monotonic()
+    cloud.run()
+    log.info("cloud done in %.1f s", time.monotonic() - t0)
+    del queryable

@@ -1,0 +1,197 @@
+"""`uavmec twin`: the world process and slot clock of the distributed runtime.
+
+Each path step: publish every agent its square's sensor data, collect the agents' actions, move the
+UAVs; each slot: run the world, publish the clock (gains, urgency, positions) and every UAV's
+collected bits, then (lock-step) wait for every live agent's telemetry. At the end: flush pending
+arrivals and publish the books (RunDone) and the urgency map.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.pilot import PolicyName, needs_square
+from protocol.keys import agent_service
+from protocol.messages import (
+    AgentAction,
+    AgentTelemetry,
+    Collection,
+    RunDone,
+    RunMeta,
+    SensorSquare,
+    UrgencyMap,
+    WorldSlot,
+    pack_array,
+)
+from twin import world as w
+from twin.channel import cloud_distance_m
+from twin.kinematics import HOVER, waypoints
+from uavmec import __version__
+from uavmec.bus import Bus
+from uavmec.config import Scenario, dumps_toml, scenario_to_dict
+from uavmec.mailbox import Mailbox, Route
+from uavmec.service import ServiceError, ServiceOptions, publish_health, serve_meta
+
+log = logging.getLogger("uavmec.twin")
+MAP_CELL_M = 10.0
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What the twin runs: the run-level options every service learns from RunMeta."""
+
+    slots: int
+    policy: PolicyName = "dqn"
+    alloc: str = "lyapunov"
+    learn: bool = True
+
+
+def run_meta(scn: Scenario, spec: RunSpec, opts: ServiceOptions) -> RunMeta:
+    return RunMeta(run_id=opts.run_id, uavmec_version=__version__, seed=scn.seed, uavs=scn.fleet.count,
+                   slots=spec.slots, policy=spec.policy, alloc=spec.alloc,  # type: ignore[arg-type]
+                   mode="realtime" if opts.realtime else "lockstep", speed=opts.speed, learn=spec.learn,
+                   scenario_toml=dumps_toml(scenario_to_dict(scn)), started_unix_ns=time.time_ns())
+
+
+class Twin:
+    """The twin service's state and loop (one instance per run)."""
+
+    def __init__(self, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> None:
+        self.scn, self.spec, self.opts, self.bus = scn, spec, opts, bus
+        self.k = scn.fleet.count
+        self.keys = bus.keys
+        self.mail = Mailbox(bus, {"uav/*/action": Route(AgentAction, "step"),
+                                  "uav/*/telemetry": Route(AgentTelemetry, "slot")}, self.k)
+        self.static, self.state, self.streams = w.make_world(scn)
+        self.live = np.ones(self.k, dtype=bool)
+        self.slot_period_s = scn.slot_s / opts.speed
+        self.skipped = 0
+
+    def agents(self) -> list[str]:
+        return [agent_service(i) for i in range(self.k)]
+
+    def refresh_live(self) -> None:
+        alive = self.bus.live()
+        self.live = np.array([agent_service(i) in alive for i in range(self.k)])
+
+    def live_ids(self) -> list[int]:
+        return [int(i) for i in np.flatnonzero(self.live)]
+
+    # -- one path step ---------------------------------------------------------------------------
+    def publish_squares(self, step: int) -> None:
+        xy = self.state.uav_xy
+        learn = self.scn.learning
+        if needs_square(self.spec.policy):
+            sums = w.square_sums(self.static, self.state, xy)
+        else:
+            sums = np.zeros((self.k, learn.grid, learn.grid))
+        xs, ys = [float(v) for v in xy[:, 0]], [float(v) for v in xy[:, 1]]
+        for i in range(self.k):
+            self.bus.publish(self.keys.uav(i, "square"), SensorSquare(
+                step=step, uav_id=i, centre_x_m=xs[i], centre_y_m=ys[i], sight_m=float(learn.sight_m),
+                grid=learn.grid, phi_sum=pack_array(sums[i], "<f8"), uav_x_m=xs, uav_y_m=ys))
+
+    def gather_actions(self, step: int, first_slot_deadline: float) -> np.ndarray:
+        """Every agent's action for the step; an agent that does not answer hovers (keeps its setpoint)."""
+        if self.opts.realtime:
+            self.mail.wait(lambda: False, max(0.0, first_slot_deadline - time.monotonic()))
+        else:
+            self._wait_answers("uav/*/action", step)
+        actions = np.full(self.k, HOVER, dtype=np.int64)
+        for i in range(self.k):
+            msg = self.mail.get("uav/*/action", step, i)
+            if msg is not None:
+                actions[i] = msg.action
+        self.mail.done_with("uav/*/action", step)
+        return actions
+
+    def _wait_answers(self, topic: str, index: int) -> None:
+        """Lock-step barrier: until every live agent answered (agents that vanish stop counting)."""
+        def ready() -> bool:
+            self.refresh_live()
+            return self.mail.have(topic, index, self.live_ids())
+
+        if not self.mail.wait(ready, self.opts.answer_timeout_s):
+            late = [i for i in self.live_ids() if self.mail.get(topic, index, i) is None]
+            self.skipped += len(late)
+            log.warning("no %s %d from agents %s within %.0f s: going on without them", topic, index, late,
+                        self.opts.answer_timeout_s)
+
+    # -- one slot --------------------------------------------------------------------------------
+    def run_slot(self, step: int) -> float:
+        out = w.run_slot(self.static, self.state, self.streams)
+        self.state = out.state
+        t = out.state.slot - 1
+        xy = self.state.uav_xy
+        self.bus.publish(self.keys.world_slot, WorldSlot(
+            slot=t, step=step, sim_time_s=(t + 1) * self.scn.slot_s, urgency=out.urgency,
+            gain=[float(g) for g in out.gain], uav_x_m=[float(v) for v in xy[:, 0]],
+            uav_y_m=[float(v) for v in xy[:, 1]], generated_bits=self.state.generated_bits,
+            sensor_buffer_bits=w.sensor_buffer_bits(self.state), live=[bool(v) for v in self.live]))
+        dist = cloud_distance_m(xy, self.scn.radio)
+        for i in range(self.k):
+            self.bus.publish(self.keys.uav(i, "collect"), Collection(
+                slot=t, uav_id=i, collected_bits=int(out.collected_bits[i]), gain=float(out.gain[i]),
+                cloud_distance_m=float(dist[i])))
+        return out.urgency
+
+    def run(self, progress: bool = False) -> RunDone:
+        sps = self.scn.fleet.slots_per_step
+        t0 = time.monotonic()
+        slot = step = 0
+        while slot < self.spec.slots:
+            self.refresh_live()
+            self.publish_squares(step)
+            actions = self.gather_actions(step, t0 + (slot + 1) * self.slot_period_s)
+            self.state = w.move_uavs(self.static, self.state,
+                                     waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area),
+                                     self.streams)
+            for _ in range(min(sps, self.spec.slots - slot)):
+                if self.opts.realtime:
+                    self.mail.wait(lambda: False, max(0.0, t0 + (slot + 1) * self.slot_period_s - time.monotonic()))
+                self.run_slot(step)
+                if not self.opts.realtime:
+                    self._wait_answers("uav/*/telemetry", slot)
+                self.mail.done_with("uav/*/telemetry", slot)
+                slot += 1
+            step += 1
+            if step % 20 == 0:
+                publish_health(self.bus, {"slot": slot, "skipped_answers": self.skipped})
+        # The agents' last observation (their final experience for the learner), then the books.
+        self.publish_squares(step)
+        self.state = w.flush(self.static, self.state, self.streams)
+        grid = w.urgency_grid(self.static, self.state, MAP_CELL_M)
+        self.bus.publish(self.keys.urgency_map, UrgencyMap(slot=slot, cell_m=MAP_CELL_M, nx=grid.shape[0],
+                                                           ny=grid.shape[1], phi=pack_array(grid, "<f4")))
+        done = RunDone(slots=slot, generated_bits=self.state.generated_bits,
+                       sensor_buffer_bits=w.sensor_buffer_bits(self.state), urgency=float(
+                           self.state.sensors.staleness.mean()))
+        self.bus.publish(self.keys.done, done)
+        publish_health(self.bus, {"slot": slot, "skipped_answers": self.skipped})
+        return done
+
+
+def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> RunDone:
+    """Run the twin on an open bus: wait for the run's services, then the whole run."""
+    twin = Twin(scn, spec, opts, bus)
+    keys = bus.keys
+    bus.subscribe(keys.uav("*", "action"))
+    bus.subscribe(keys.uav("*", "telemetry"))
+    bus.watch_liveliness()
+    meta = run_meta(scn, spec, opts)
+    queryable = serve_meta(bus, meta)
+    bus.announce()
+    need = ["cloud", *twin.agents()]
+    missing = bus.wait_live(need, opts.join_timeout_s)
+    if missing and not opts.realtime:
+        raise ServiceError(f"lock-step run {opts.run_id!r} cannot start: {sorted(missing)} never appeared "
+                           f"within {opts.join_timeout_s:.0f} s")
+    bus.publish(keys.meta, meta)
+    try:
+        return twin.run()
+    finally:
+        del queryable

@@ -1,0 +1,205 @@
+"""The services' Zenoh shell: sessions, typed publish, bounded inboxes, liveliness, rejection counting.
+
+Zenoh callbacks only copy the payload into a bounded inbox (no decoding, no work: DESIGN.md §4.6);
+the service loop pulls from the inbox, decodes with the one codec and counts what it rejects by
+kind. Lock-step publishers use congestion control BLOCK, so nothing is dropped under load.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import socket
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, TypeVar
+
+import zenoh
+
+from protocol.codec import ProtocolError, decode, encode
+from protocol.keys import Keys
+from protocol.messages import Message
+
+log = logging.getLogger("uavmec.bus")
+M = TypeVar("M", bound=Message)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """An unused TCP port on loopback (for a listener we are about to open)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@dataclass(frozen=True)
+class Endpoints:
+    """How a session joins the mesh: peer or client mode, listen and connect locators."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    extra: dict[str, Any] = field(default_factory=dict)
+    """merged into the config (security settings)."""
+
+    def config(self) -> zenoh.Config:
+        conf: dict[str, Any] = {
+            "mode": self.mode,
+            "listen": {"endpoints": list(self.listen)},
+            "connect": {"endpoints": list(self.connect)},
+            # Loopback meshes: no multicast, no 0.5 s scouting delay (DESIGN.md §5). Gossip stays on,
+            # so peers that all connect to one peer find each other and link directly.
+            "scouting": {"multicast": {"enabled": False}, "delay": 0},
+        }
+        _merge(conf, self.extra)
+        return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> None:
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            _merge(base[k], v)
+        else:
+            base[k] = v
+
+
+class Inbound(NamedTuple):
+    """A raw sample as it arrived."""
+
+    key: str
+    payload: bytes
+
+
+class Bus:
+    """One service's Zenoh session with a single bounded inbox for every subscription.
+
+    `subscribe(key)` routes samples into the inbox; `poll()` returns them in arrival order;
+    `decode(item, cls)` parses one or counts its rejection (and returns None).
+    """
+
+    def __init__(self, keys: Keys, endpoints: Endpoints, service: str, *, inbox_size: int = 100_000) -> None:
+        self.keys = keys
+        self.service = service
+        self.session = zenoh.open(endpoints.config())
+        self.inbox: queue.Queue[Inbound] = queue.Queue(maxsize=inbox_size)
+        self.rejected: Counter[str] = Counter()
+        self.dropped = 0
+        self._logged: set[str] = set()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list[Any] = []
+        self._tokens: list[Any] = []
+        self._live: set[str] = set()
+        self._live_lock = threading.Lock()
+        self._live_changed = threading.Event()
+        self.started = time.monotonic()
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def close(self) -> None:
+        for t in self._tokens:
+            try:
+                t.undeclare()
+            except zenoh.ZError:
+                pass
+        self.session.close()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- publish ---------------------------------------------------------------------------------
+    def publisher(self, key: str) -> zenoh.Publisher:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                 reliability=zenoh.Reliability.RELIABLE)
+            self._publishers[key] = pub
+        return pub
+
+    def publish(self, key: str, msg: Message) -> None:
+        self.publisher(key).put(encode(msg))
+
+    def publish_bytes(self, key: str, payload: bytes) -> None:
+        self.publisher(key).put(payload)
+
+    # -- subscribe -------------------------------------------------------------------------------
+    def subscribe(self, key: str) -> None:
+        """Route samples of `key` (a key expression) into the inbox."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            item = Inbound(str(sample.key_expr), sample.payload.to_bytes())
+            try:
+                self.inbox.put_nowait(item)
+            except queue.Full:
+                self.dropped += 1
+
+        self._subscribers.append(self.session.declare_subscriber(key, on_sample))
+
+    def poll(self, timeout_s: float) -> Inbound | None:
+        try:
+            return self.inbox.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+    def decode(self, item: Inbound, cls: type[M]) -> M | None:
+        """The message, or None after counting (and logging once per kind) why it was rejected."""
+        try:
+            return decode(item.payload, cls)
+        except ProtocolError as err:
+            self.reject(err.kind, f"{item.key}: {err}")
+            return None
+
+    def reject(self, kind: str, detail: str) -> None:
+        """Count a rejected input; the first of each kind is logged."""
+        self.rejected[kind] += 1
+        if kind not in self._logged:
+            self._logged.add(kind)
+            log.warning("%s rejected an input (%s): %s", self.service, kind, detail)
+
+    # -- liveliness ------------------------------------------------------------------------------
+    def announce(self, service: str | None = None) -> None:
+        """Declare this service's liveliness token (after its subscribers, so a peer that sees the
+        token knows it will receive what it publishes next)."""
+        self._tokens.append(self.session.liveliness().declare_token(self.keys.alive(service or self.service)))
+
+    def watch_liveliness(self) -> None:
+        """Track which services are alive (tokens under alive/*)."""
+        prefix = self.keys.root + "/alive/"
+
+        def on_token(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr)[len(prefix):]
+            with self._live_lock:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._live.add(name)
+                else:
+                    self._live.discard(name)
+            self._live_changed.set()
+
+        self._subscribers.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_token,
+                                                                               history=True))
+
+    def live(self) -> set[str]:
+        with self._live_lock:
+            return set(self._live)
+
+    def wait_live(self, names: Iterable[str], timeout_s: float, on_wait: Callable[[set[str]], None] | None = None
+                  ) -> set[str]:
+        """Block until every name is alive or the timeout passes; returns the missing ones."""
+        want = set(names)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            missing = want - self.live()
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            if on_wait is not None:
+                on_wait(missing)
+            self._live_changed.wait(timeout=min(0.5, max(0.0, deadline - time.monotonic())))
+            self._live_changed.clear()
+
+    def uptime_s(self) -> float:
+        return time.monotonic() - self.started

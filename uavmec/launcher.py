@@ -1,0 +1,191 @@
+"""`uavmec up`: the distributed runtime on this machine, one process per service.
+
+Starts the twin, the cloud and K agents with the same command lines a user would type
+(`uavmec agent --id k ...`), watches the run over Zenoh (progress, and the run's log rebuilt from
+its messages), writes the same files as `uavmec sim`, and stops every process at the end or on
+Ctrl-C. By default the processes are router-less Zenoh peers on loopback: this process listens, the
+others connect to it and find each other (gossip); `--connect` joins an existing router instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from tqdm import tqdm
+
+from protocol.messages import AgentTelemetry, RunDone, UrgencyMap, WorldSlot
+from uavmec.bus import Bus, Endpoints, free_port
+from uavmec.config import Scenario, save_scenario
+from uavmec.engine import RunOptions
+from uavmec.mailbox import Mailbox, Route
+from uavmec.monitor import RunAssembler
+from uavmec.runlog import summarize, write_outputs
+
+log = logging.getLogger("uavmec.up")
+
+
+@dataclass(frozen=True)
+class UpOptions:
+    run: RunOptions
+    out: Path
+    run_id: str = ""
+    connect: tuple[str, ...] = ()
+    realtime: bool = False
+    speed: float = 1.0
+    pictures: bool = True
+    extra_args: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """more arguments per service ('twin', 'cloud', 'agent'), e.g. MAVLink or recording options."""
+    record: Path | None = None
+    timeout_s: float = 3600.0
+
+
+def uavmec_command() -> list[str]:
+    """How to run `uavmec` here: the console script beside this interpreter, else `python -m`."""
+    script = Path(sys.executable).with_name("uavmec")
+    if script.exists():
+        return [str(script)]
+    found = shutil.which("uavmec")
+    return [found] if found else [sys.executable, "-m", "uavmec.cli"]
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen[bytes]
+    log_file: IO[bytes]
+
+
+def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: list[list[str]]) -> dict[str, list[str]]:
+    """The command line of every service (what a user would type)."""
+    run_id = ["--run-id", opts.run_id]
+    mode = ["--realtime", "--speed", str(opts.speed)] if opts.realtime else []
+    r = opts.run
+    twin = ["twin", *run_id, "--config", str(scn_path), "--slots", str(r.slots), "--policy", r.policy,
+            "--alloc", r.alloc, *mode, *endpoint_args[0]]
+    if not r.learn:
+        twin.append("--eval")
+    cloud = ["cloud", *run_id, *mode, *endpoint_args[1]]
+    if r.load_model is not None:
+        cloud += ["--load-model", str(r.load_model)]
+    if r.save_model is not None:
+        cloud += ["--save-model", str(r.save_model)]
+    cmds = {"twin": twin + list(opts.extra_args.get("twin", ())),
+            "cloud": cloud + list(opts.extra_args.get("cloud", ()))}
+    for i in range(k):
+        cmds[f"agent-{i}"] = ["agent", "--id", str(i), *run_id, *mode, *endpoint_args[2 + i],
+                              *opts.extra_args.get("agent", ())]
+    return cmds
+
+
+def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
+    """This process's endpoints and the endpoint arguments of each of the n services."""
+    if opts.connect:
+        args = [sum((["--connect", c] for c in opts.connect), []) for _ in range(n)]
+        return Endpoints(mode="peer", connect=opts.connect), args
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    return Endpoints(mode="peer", listen=(hub,)), [
+        ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub] for _ in range(n)]
+
+
+def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
+    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; by PID."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [c for c in children if c.proc.poll() is None]
+        if not alive:
+            break
+        for c in alive:
+            try:
+                c.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+            time.sleep(0.05)
+    for c in children:
+        c.log_file.close()
+
+
+def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
+    """Run the scenario as separate processes; returns the summary (also written to opts.out)."""
+    opts = opts if opts.run_id else UpOptions(**{**opts.__dict__, "run_id": f"run-{uuid.uuid4().hex[:8]}"})
+    out = opts.out
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    scn_path = out / "scenario.toml"
+    save_scenario(scn, scn_path)
+    k = scn.fleet.count
+    mine, endpoint_args = _endpoints(opts, k + 2)
+    from protocol.keys import Keys
+
+    keys = Keys(opts.run_id)
+    t0 = time.perf_counter()
+    children: list[Child] = []
+    with Bus(keys, mine, "launcher") as bus:
+        mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "uav/*/telemetry": Route(AgentTelemetry, "slot"),
+                             "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None)}, k)
+        asm = RunAssembler(opts.run.slots, k)
+        bar = tqdm(total=opts.run.slots, disable=not opts.run.progress, unit="slot", desc=f"up {opts.run.policy}")
+
+        def on_message(topic: str, msg: Any) -> None:
+            if topic == "twin/slot":
+                asm.on_world(msg)
+                bar.update(max(0, msg.slot + 1 - bar.n))
+            elif topic == "uav/*/telemetry":
+                asm.on_telemetry(msg)
+            elif topic == "twin/done":
+                asm.on_done(msg)
+            elif topic == "twin/map":
+                asm.on_map(msg)
+            mail.box[topic].clear()  # the assembler keeps what it needs
+
+        mail.on_message = on_message
+        for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.done, keys.urgency_map):
+            bus.subscribe(key)
+        cmd = uavmec_command()
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        try:
+            for name, argv in service_commands(opts, scn_path, k, endpoint_args).items():
+                f = open(out / "logs" / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop_children
+                proc = subprocess.Popen([*cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env,
+                                        start_new_session=True)
+                children.append(Child(name, argv, proc, f))
+            deadline = time.monotonic() + opts.timeout_s
+            while not asm.complete():
+                mail.pump(0.1)
+                failed = [c for c in children if c.proc.poll() not in (None, 0)]
+                if failed:
+                    c = failed[0]
+                    raise RuntimeError(f"{c.name} exited with code {c.proc.returncode}; see {out}/logs/{c.name}.log")
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s")
+            # Let the services finish (the cloud saves its model) before stopping them.
+            end = time.monotonic() + 60.0
+            while any(c.proc.poll() is None for c in children) and time.monotonic() < end:
+                time.sleep(0.05)
+        finally:
+            bar.close()
+            stop_children(children)
+    wall = time.perf_counter() - t0
+    lg, books = asm.result()
+    meta = {"seed": scn.seed, "policy": opts.run.policy, "alloc": opts.run.alloc, "V": scn.lyapunov.V,
+            "discount": scn.learning.discount, "sight_m": scn.learning.sight_m,
+            "alpha_balance": scn.learning.alpha_balance, "learn": opts.run.learn and opts.run.policy == "dqn",
+            "runtime": "distributed", "mode": "realtime" if opts.realtime else "lockstep", "run_id": opts.run_id}
+    summary = summarize(lg, books, meta, wall)
+    grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
+    import numpy as np
+
+    write_outputs(out, lg, summary, grid if grid is not None else np.zeros((1, 1)),
+                  (scn.area.width_m, scn.area.height_m), pictures=opts.pictures)
+    lg.save_npz(out / "runlog.npz")
+    return summary

@@ -1,0 +1,134 @@
+"""Sorting a service's inbox: decoded messages filed by (topic, slot or step, UAV), checked on arrival.
+
+A service never acts on arrival order: it asks for "the telemetry of slot t from UAV k" and waits
+until it is there. Inputs are rejected (counted by kind on the bus) when they do not decode, name a
+UAV the run does not have, disagree with their key, repeat an entry already filed, or come for a
+slot or step the service has already finished.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+from protocol.codec import ProtocolError, decode_weights
+from protocol.messages import Message, WeightsHeader
+from uavmec.bus import Bus, Inbound
+
+
+class Route(NamedTuple):
+    """How to file one topic: its message type and the field that indexes it (None: latest only)."""
+
+    cls: type[Message]
+    index: str | None
+
+
+class Weights(NamedTuple):
+    header: WeightsHeader
+    payload: bytes
+
+
+class Mailbox:
+    """Files messages of the routed topics; `wait` pumps the inbox until a condition holds."""
+
+    def __init__(self, bus: Bus, routes: dict[str, Route], uavs: int) -> None:
+        self.bus = bus
+        self.routes = routes
+        self.uavs = uavs
+        self.box: dict[str, dict[tuple[int, int], Message]] = {t: {} for t in routes}
+        self.latest: dict[str, Message] = {}
+        self.floor: dict[str, int] = dict.fromkeys(routes, 0)
+        self.weights: Weights | None = None
+        self.on_message: Callable[[str, Message], None] | None = None
+
+    def set_uavs(self, uavs: int) -> None:
+        self.uavs = uavs
+
+    # -- filing ----------------------------------------------------------------------------------
+    def pump(self, timeout_s: float) -> bool:
+        """Process one inbox item (waiting up to timeout_s); False if none came."""
+        item = self.bus.poll(timeout_s)
+        if item is None:
+            return False
+        self.file(item)
+        return True
+
+    def file(self, item: Inbound) -> None:
+        keys = self.bus.keys
+        topic = keys.topic_of(item.key)
+        if topic == "cloud/weights":
+            self._file_weights(item)
+            return
+        route = self.routes.get(topic)
+        if route is None:
+            return
+        msg = self.bus.decode(item, route.cls)
+        if msg is None:
+            return
+        uav = getattr(msg, "uav_id", -1)
+        key_uav = keys.uav_of(item.key)
+        if key_uav is not None and key_uav != uav:
+            self.bus.reject("spoofed", f"{item.key} carries uav_id {uav}")
+            return
+        if uav >= self.uavs:
+            self.bus.reject("unknown_uav", f"{item.key}: uav {uav} but the run has {self.uavs}")
+            return
+        if route.index is None:
+            self.latest[topic] = msg
+        else:
+            idx = int(getattr(msg, route.index))
+            if idx < self.floor[topic]:
+                self.bus.reject("stale", f"{topic} {route.index} {idx} is already done")
+                return
+            slot = self.box[topic]
+            if (idx, uav) in slot:
+                self.bus.reject("duplicate", f"{topic} {route.index} {idx} uav {uav} repeated")
+                return
+            slot[(idx, uav)] = msg
+        if self.on_message is not None:
+            self.on_message(topic, msg)
+
+    def _file_weights(self, item: Inbound) -> None:
+        try:
+            header, payload = decode_weights(item.payload)
+        except ProtocolError as err:
+            self.bus.reject(err.kind, f"{item.key}: {err}")
+            return
+        if self.weights is None or header.version > self.weights.header.version:
+            self.weights = Weights(header, payload)
+
+    # -- asking ----------------------------------------------------------------------------------
+    def get(self, topic: str, index: int, uav: int = -1) -> Any:
+        return self.box[topic].get((index, uav))
+
+    def have(self, topic: str, index: int, uavs: list[int]) -> bool:
+        box = self.box[topic]
+        return all((index, u) in box for u in uavs)
+
+    def take(self, topic: str, index: int, uav: int = -1) -> Any:
+        return self.box[topic].pop((index, uav), None)
+
+    def done_with(self, topic: str, index: int) -> None:
+        """Entries of `topic` up to `index` are finished: drop them, and reject late ones from now on."""
+        self.floor[topic] = max(self.floor[topic], index + 1)
+        box = self.box[topic]
+        for key in [k for k in box if k[0] <= index]:
+            del box[key]
+
+    def wait(self, ready: Callable[[], bool], timeout_s: float, *, idle: Callable[[], None] | None = None) -> bool:
+        """Pump until `ready()` or the timeout; `idle` runs between polls (liveliness changes etc.)."""
+        deadline = time.monotonic() + timeout_s
+        while not ready():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self.pump(min(left, 0.05))
+            if idle is not None:
+                idle()
+        return True
+
+    def drain(self) -> None:
+        """File everything already in the inbox without waiting."""
+        while self.pump(0.0):
+            pass

@@ -1,0 +1,78 @@
+"""Rebuilding a run's log from its messages (live, for `uavmec up`, or from an MCAP recording)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from protocol.messages import AgentTelemetry, RunDone, UrgencyMap, WorldSlot
+from uavmec.books import Books
+from uavmec.runlog import RunLog
+
+
+class _Alloc(NamedTuple):
+    f_hz: np.ndarray
+    p_w: np.ndarray
+    share: np.ndarray
+
+
+class RunAssembler:
+    """Files WorldSlot, AgentTelemetry, UrgencyMap and RunDone into a RunLog of `slots` x `uavs`."""
+
+    def __init__(self, slots: int, uavs: int) -> None:
+        self.log = RunLog.empty(slots, uavs)
+        self.uavs = uavs
+        self.seen_world = np.zeros(slots, dtype=bool)
+        self.seen_tel = np.zeros((slots, uavs), dtype=bool)
+        self.processed = np.zeros(uavs, dtype=np.int64)
+        self.offloaded = np.zeros(uavs, dtype=np.int64)
+        self.done: RunDone | None = None
+        self.urgency_map: UrgencyMap | None = None
+        self.last_slot = -1
+
+    def on_world(self, m: WorldSlot) -> None:
+        t = m.slot
+        if t >= self.log.slots or len(m.gain) != self.uavs:
+            return
+        self.log.urgency[t] = m.urgency
+        self.log.uav_x_m[t] = m.uav_x_m
+        self.log.uav_y_m[t] = m.uav_y_m
+        self.log.gain[t] = m.gain
+        self.seen_world[t] = True
+        self.last_slot = max(self.last_slot, t)
+
+    def on_telemetry(self, m: AgentTelemetry) -> None:
+        t, k = m.slot, m.uav_id
+        if t >= self.log.slots or k >= self.uavs or self.seen_tel[t, k]:
+            return
+        lg = self.log
+        lg.queue_bits[t, k] = m.queue_bits
+        lg.power_w[t, k] = m.power_w
+        lg.collected_bits[t, k] = m.collected_bits
+        lg.action[t, k] = m.action
+        lg.f_hz[t, k], lg.p_w[t, k], lg.share[t, k] = m.f_hz, m.p_w, m.share
+        self.processed[k] += m.processed_bits
+        self.offloaded[k] += m.offloaded_bits
+        self.seen_tel[t, k] = True
+
+    def on_done(self, m: RunDone) -> None:
+        self.done = m
+
+    def on_map(self, m: UrgencyMap) -> None:
+        self.urgency_map = m
+
+    def complete(self) -> bool:
+        """Every slot's clock and every UAV's telemetry arrived, and the twin's books."""
+        return self.done is not None and bool(self.seen_world.all() and self.seen_tel.all())
+
+    def result(self) -> tuple[RunLog, Books]:
+        """The log (cut at the last slot the twin ran) and the books."""
+        slots = self.done.slots if self.done is not None else self.last_slot + 1
+        lg = self.log.truncated(slots)
+        w = np.full(self.uavs, 1.0 / self.uavs)  # w_k = 1/K, summed as the engine does (np.dot per slot)
+        lg.weighted_power_w[:] = [float(np.dot(w, row)) for row in lg.power_w]
+        queue_end = int(lg.queue_bits[-1].sum()) if slots else 0
+        gen = self.done.generated_bits if self.done is not None else 0
+        buf = self.done.sensor_buffer_bits if self.done is not None else 0
+        return lg, Books(gen, buf, queue_end, int(self.processed.sum()), int(self.offloaded.sum()))

@@ -1,0 +1,77 @@
+"""What the twin, cloud and agent services share: options, the run's metadata, health reports."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import zenoh
+
+from protocol.codec import ProtocolError, decode, encode
+from protocol.messages import Health, RunMeta
+from uavmec.bus import Bus, Endpoints
+from uavmec.config import ConfigError, Scenario, scenario_from_dict
+
+log = logging.getLogger("uavmec.service")
+
+
+@dataclass(frozen=True)
+class ServiceOptions:
+    """How a service joins a run."""
+
+    run_id: str = "default"
+    endpoints: Endpoints = field(default_factory=Endpoints)
+    realtime: bool = False
+    """False: lock-step (a slot advances when every live participant has answered)."""
+    speed: float = 1.0
+    """real-time mode: simulated seconds per wall second."""
+    join_timeout_s: float = 120.0
+    """how long to wait for the run's other services to appear."""
+    answer_timeout_s: float = 120.0
+    """lock-step: how long a live participant may take to answer before it is skipped for that slot."""
+
+
+class ServiceError(RuntimeError):
+    """A service cannot run (its peers never came, the run's metadata is missing...)."""
+
+
+def serve_meta(bus: Bus, meta: RunMeta) -> object:
+    """Answer queries on the run's meta key (late joiners: agents, cloud, recorders)."""
+    payload = encode(meta)
+
+    def on_query(query: zenoh.Query) -> None:
+        query.reply(bus.keys.meta, payload)
+
+    return bus.session.declare_queryable(bus.keys.meta, on_query)
+
+
+def fetch_meta(bus: Bus, timeout_s: float) -> RunMeta:
+    """Ask for the run's metadata until the twin answers; ServiceError after timeout_s."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for reply in bus.session.get(bus.keys.meta, timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                return decode(reply.ok.payload.to_bytes(), RunMeta)
+            except ProtocolError as err:
+                bus.reject(err.kind, f"run meta: {err}")
+        time.sleep(0.1)
+    raise ServiceError(f"no twin answered for run {bus.keys.run_id!r} within {timeout_s:.0f} s "
+                       f"(is `uavmec twin --run-id {bus.keys.run_id}` running and reachable?)")
+
+
+def scenario_of(meta: RunMeta) -> Scenario:
+    """The scenario a RunMeta carries."""
+    import tomllib
+
+    try:
+        return scenario_from_dict(tomllib.loads(meta.scenario_toml))
+    except (tomllib.TOMLDecodeError, ConfigError) as err:
+        raise ServiceError(f"the run's scenario is invalid: {err}") from err
+
+
+def publish_health(bus: Bus, counters: dict[str, int]) -> None:
+    bus.publish(bus.keys.health(bus.service), Health(service=bus.service, uptime_s=bus.uptime_s(),
+                                                   rejected=dict(bus.rejected), counters=counters))
