@@ -202,11 +202,14 @@ class Decoded(NamedTuple):
     """What one datagram held."""
 
     messages: list[MAVLinkMessage]
-    """the good messages, in order (unknown message ids included, as pymavlink's MAVLink_unknown)."""
+    """the good messages, in order."""
     bad: int
     """garbage, truncated or CRC-failed packets."""
     rejected_signature: int
     """packets dropped by the signing check (unsigned, wrong key, replayed timestamp)."""
+    unknown: int = 0
+    """packets with a message id the dialect does not know. Dropped: pymavlink returns them before it
+    checks either the CRC or the signature, so nothing about them is verified."""
 
 
 def decode(mav: mavlink2.MAVLink, data: bytes) -> Decoded:
@@ -216,7 +219,7 @@ def decode(mav: mavlink2.MAVLink, data: bytes) -> Decoded:
     kept for the next datagram, so one bad datagram cannot corrupt the next good one.
     """
     msgs: list[MAVLinkMessage] = []
-    bad = rejected = 0
+    bad = rejected = unknown = 0
     try:
         parsed = mav.parse_buffer(data) or []
     except Exception:  # robust parsing turns MAVError into BAD_DATA; anything else is still garbage
@@ -228,6 +231,8 @@ def decode(mav: mavlink2.MAVLink, data: bytes) -> Decoded:
                 rejected += 1
             else:
                 bad += 1
+        elif isinstance(m, mavlink2.MAVLink_unknown):
+            unknown += 1
         else:
             msgs.append(m)
     if mav.buf_len() > 0:
@@ -236,7 +241,7 @@ def decode(mav: mavlink2.MAVLink, data: bytes) -> Decoded:
     mav.buf_index = 0
     mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
     mav.have_prefix_error = False
-    return Decoded(msgs, bad, rejected)
+    return Decoded(msgs, bad, rejected, unknown)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -536,7 +541,9 @@ _SENSORS_PRESENT = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_ST
                     | mavlink2.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
                     | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                     | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY)
+                    | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
+                    | mavlink2.MAV_SYS_STATUS_AHRS | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
+# PREARM_CHECK healthy = "armable" to ground stations (MAVSDK's Health.is_armable, QGC's "Ready to fly").
 
 
 def sys_status(voltage_v: float, current_a: float, remaining_pct: int, *, load_permille: int = 0,
@@ -695,7 +702,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """`python -m protocol.mavlink genkey PATH`: write a new signing key file."""
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m protocol.mavlink", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m protocol.mavlink", description="MAVLink signing key tools")
     sub = parser.add_subparsers(dest="cmd", required=True)
     gen = sub.add_parser("genkey", help="write a random 32-byte MAVLink signing key as 64 hex characters")
     gen.add_argument("path")

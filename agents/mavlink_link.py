@@ -1,0 +1,361 @@
+"""An agent's MAVLink link to its flight controller (simulated by the twin, or a real autopilot).
+
+The agent is UAV k's companion computer: system id k, component MAV_COMP_ID_ONBOARD_COMPUTER (191),
+talking to the autopilot (k, 1). `FlightControllerLink`:
+
+* `goto(x, y, alt)` at each path step sends SET_POSITION_TARGET_LOCAL_NED (local NED: north = x,
+  east = y, down = -alt) with a velocity feed-forward toward the target at the path speed;
+* `tick()` (called by the agent's loop, or by `start()`'s small thread) re-sends the active setpoint
+  at `setpoint_rate_hz` (>= 2 Hz: PX4 leaves OFFBOARD when the stream stops for 0.5 s, ArduPilot's
+  GUIDED stops after 3 s without one), sends its own HEARTBEAT at 1 Hz and parses the controller's
+  telemetry (latest LOCAL_POSITION_NED -> `position_m`, HEARTBEAT -> `armed`/`guided`, the
+  POSITION_TARGET_LOCAL_NED echo, SYS_STATUS/BATTERY_STATUS, NAMED_VALUE_FLOAT, COMMAND_ACK).
+
+The socket is non-blocking, and garbage never raises (`bad_packets`). Addresses:
+`"udpout:HOST:PORT"` / `"HOST:PORT"` / `(HOST, PORT)` sends to the controller (the twin's vehicles
+listen like an autopilot's udpin; so do ArduPilot SITL's and mavlink-router's ports); `"udpin:HOST:PORT"`
+listens there and replies to whoever sends vehicle k's autopilot messages (PX4 SITL's onboard link
+sends to 14540 + instance).
+
+Pointed at a real autopilot nothing else changes, but a real one also wants, before setpoints move it:
+a GPS/EKF origin (local NED is relative to the EKF origin, not our area corner: set it with
+SET_GPS_GLOBAL_ORIGIN or map coordinates), the guided mode (ArduCopter GUIDED, custom mode 4; PX4
+OFFBOARD, accepted only while setpoints already stream), arming, and for ArduCopter a takeoff
+(MAV_CMD_NAV_TAKEOFF) before position targets are flown. `request_guided_and_arm()` sends those
+COMMAND_LONGs; the simulated controller is already armed and guided and just ACKs them.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Callable
+from types import TracebackType
+from typing import NamedTuple, cast
+
+from protocol import mavlink as pm
+from protocol.mavlink import mavlink2
+
+Address = tuple[str, int]
+_MAX_DATAGRAM = 65535
+
+
+class LinkAddress(NamedTuple):
+    """Where the controller is: `send_to` (udpout) or `listen_on` (udpin), exactly one set."""
+
+    send_to: Address | None
+    listen_on: Address | None
+
+
+def parse_link_address(spec: str | Address) -> LinkAddress:
+    """`(HOST, PORT)`, "HOST:PORT", "udpout:HOST:PORT", "udp:HOST:PORT" (send) or "udpin:HOST:PORT" (listen)."""
+    if isinstance(spec, tuple):
+        return LinkAddress((str(spec[0]), int(spec[1])), None)
+    listen = spec.startswith("udpin:")
+    s = spec
+    for prefix in ("udpin:", "udpout:", "udp:"):
+        if s.startswith(prefix):
+            s = s[len(prefix):]
+            break
+    host, sep, port = s.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"expected [udpout:|udpin:]HOST:PORT, got {spec!r}")
+    addr = (host, int(port))
+    return LinkAddress(None, addr) if listen else LinkAddress(addr, None)
+
+
+class FlightControllerLink:
+    """UAV k's companion-computer side of the MAVLink link to its autopilot (system k, component 1).
+
+    Positions are twin ground coordinates (x_m north, y_m east, alt_m up) in metres. Times
+    (`now_s`) are seconds of `clock` (default `time.monotonic`) and may be omitted.
+    """
+
+    def __init__(self, k: int, fc_address: str | Address, signing_key: bytes | None = None, *,
+                 speed_m_s: float = 3.2, vertical_speed_m_s: float = 2.0, setpoint_rate_hz: float = 4.0,
+                 heartbeat_rate_hz: float = 1.0, feed_forward_horizon_s: float = 0.5,
+                 bind: Address | None = None, link_id: int = 1,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not 1 <= k <= 250:
+            raise ValueError(f"system id k must be in 1..250, got {k}")
+        if setpoint_rate_hz < 2.0:
+            raise ValueError("setpoints must be re-sent at >= 2 Hz (offboard/guided timeouts)")
+        self.k = k
+        self.speed_m_s = float(speed_m_s)
+        self.vertical_speed_m_s = float(vertical_speed_m_s)
+        self.setpoint_period_s = 1.0 / setpoint_rate_hz
+        self.heartbeat_period_s = 1.0 / heartbeat_rate_hz if heartbeat_rate_hz > 0 else math.inf
+        self.feed_forward_horizon_s = float(feed_forward_horizon_s)
+        self._clock = clock
+        self._t0 = clock()
+        self.mav = pm.new_mavlink(k, pm.COMP_COMPANION)
+        if signing_key is not None:
+            pm.enable_signing(self.mav, signing_key, link_id=link_id)
+        addr = parse_link_address(fc_address)
+        self._fc: Address | None = addr.send_to
+        loopback = addr.send_to is not None and addr.send_to[0] in ("127.0.0.1", "localhost")
+        local = addr.listen_on or bind or ("127.0.0.1" if loopback else "0.0.0.0", 0)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setblocking(False)
+            self.sock.bind(local)
+        except BaseException:
+            self.sock.close()
+            raise
+        self._lock = threading.RLock()
+        self._target: tuple[float, float, float] | None = None
+        self._next_setpoint_s = math.inf
+        self._next_heartbeat_s = -math.inf
+        self.local_position: pm.LocalPosition | None = None
+        self.global_position: pm.GlobalPosition | None = None
+        self.heartbeat: pm.Heartbeat | None = None
+        self.echoed_target: pm.Setpoint | None = None
+        self.power: pm.PowerStatus | None = None
+        self.battery: pm.PowerStatus | None = None
+        self.named_values: dict[str, float] = {}
+        self.acks: dict[int, int] = {}
+        """command id -> the last MAV_RESULT the autopilot answered."""
+        self.last_heartbeat_s: float | None = None
+        self.last_position_s: float | None = None
+        self.bad_packets = 0
+        self.rejected_signature = 0
+        self.messages_in = 0
+        self.setpoints_sent = 0
+        self.send_errors = 0
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+
+    # ---- state -------------------------------------------------------------------------
+
+    @property
+    def local_address(self) -> Address:
+        host, port = self.sock.getsockname()[:2]
+        return str(host), int(port)
+
+    @property
+    def fc_address(self) -> Address | None:
+        """Where setpoints go (None in udpin mode until the autopilot has been heard)."""
+        return self._fc
+
+    @property
+    def position_m(self) -> tuple[float, float, float] | None:
+        """(x_m, y_m, alt_m) from the latest LOCAL_POSITION_NED, None before any."""
+        lp = self.local_position
+        return None if lp is None else lp.ground_m
+
+    @property
+    def target_m(self) -> tuple[float, float, float] | None:
+        """The active setpoint (x_m, y_m, alt_m), None before `goto`."""
+        return self._target
+
+    @property
+    def armed(self) -> bool:
+        return self.heartbeat is not None and self.heartbeat.armed
+
+    @property
+    def guided(self) -> bool:
+        return self.heartbeat is not None and self.heartbeat.guided
+
+    @property
+    def queue_bits(self) -> float | None:
+        """The controller's NAMED_VALUE_FLOAT "queue_bits" (the twin's view of Q_k), None before any."""
+        return self.named_values.get(pm.NAME_QUEUE_BITS)
+
+    def connected(self, now_s: float | None = None, timeout_s: float = 3.0) -> bool:
+        """Whether an autopilot HEARTBEAT arrived within `timeout_s`."""
+        now = self._now(now_s)
+        return self.last_heartbeat_s is not None and now - self.last_heartbeat_s <= timeout_s
+
+    def _now(self, now_s: float | None) -> float:
+        return self._clock() if now_s is None else now_s
+
+    def _boot_ms(self, now: float) -> int:
+        return pm.time_boot_ms(now - self._t0)
+
+    # ---- out ---------------------------------------------------------------------------
+
+    def _send(self, msg: pm.MAVLinkMessage) -> bool:
+        if self._fc is None:
+            return False
+        try:
+            self.sock.sendto(pm.encode(self.mav, msg), self._fc)
+            return True
+        except OSError:
+            self.send_errors += 1
+            return False
+
+    def feed_forward_m_s(self, now_s: float | None = None) -> tuple[float, float, float]:
+        """Velocity feed-forward (v_north, v_east, v_down) toward the target from the latest position.
+
+        Horizontal: the path speed along the line to the target, tapering to 0 over the last
+        speed * horizon metres so that it vanishes on arrival; vertical: the remaining climb over the
+        horizon, capped at the vertical speed. Zero before any position telemetry.
+        """
+        del now_s
+        t, pos = self._target, self.position_m
+        if t is None or pos is None:
+            return 0.0, 0.0, 0.0
+        dn, de = t[0] - pos[0], t[1] - pos[1]
+        dist = math.hypot(dn, de)
+        h = max(self.feed_forward_horizon_s, 1e-3)
+        speed = min(self.speed_m_s, dist / h)
+        vn, ve = (dn / dist * speed, de / dist * speed) if dist > 1e-6 else (0.0, 0.0)
+        climb = t[2] - pos[2]
+        vd = -max(-self.vertical_speed_m_s, min(self.vertical_speed_m_s, climb / h))
+        return vn, ve, vd
+
+    def _send_setpoint(self, now: float) -> None:
+        t = self._target
+        if t is None:
+            return
+        vn, ve, vd = self.feed_forward_m_s(now)
+        n, e, d = pm.ground_to_ned(*t)
+        msg = pm.setpoint_local_ned(self.k, pm.COMP_AUTOPILOT, n, e, d, vn, ve, vd, time_boot_ms=self._boot_ms(now))
+        if self._send(msg):
+            self.setpoints_sent += 1
+
+    def goto(self, x_m: float, y_m: float, alt_m: float, now_s: float | None = None) -> None:
+        """Make (x_m, y_m, alt_m) the active target and send it now (a path step); `tick` keeps re-sending it."""
+        with self._lock:
+            now = self._now(now_s)
+            self._target = (float(x_m), float(y_m), float(alt_m))
+            self._send_setpoint(now)
+            self._next_setpoint_s = now + self.setpoint_period_s
+
+    def hold(self, now_s: float | None = None) -> None:
+        """Make the last reported position the target (stop where the vehicle is)."""
+        pos = self.position_m
+        if pos is not None:
+            self.goto(*pos, now_s=now_s)
+
+    def request_guided_and_arm(self, *, custom_mode: int | None = None, takeoff_alt_m: float | None = None) -> None:
+        """Ask a real autopilot for guided flight: DO_SET_MODE, COMPONENT_ARM_DISARM(1), optionally NAV_TAKEOFF.
+
+        The mode number depends on the autopilot (from its last HEARTBEAT unless `custom_mode` is given):
+        ArduPilot GUIDED = 4, PX4 OFFBOARD = main mode 6 (param2; PX4 accepts it only while setpoints
+        stream, so call `goto` first). ArduCopter needs `takeoff_alt_m` after arming. Not needed for the
+        simulated controller (always armed and guided); answers arrive in `acks`.
+        """
+        with self._lock:
+            mode = custom_mode
+            if mode is None:
+                ap = self.heartbeat.autopilot if self.heartbeat is not None else mavlink2.MAV_AUTOPILOT_GENERIC
+                mode = 6 if ap == mavlink2.MAV_AUTOPILOT_PX4 else pm.ARDUPILOT_COPTER_GUIDED
+            self._send(pm.set_mode_command(self.k, mode))
+            self._send(pm.arm_command(self.k, True))
+            if takeoff_alt_m is not None:
+                self._send(pm.command_long(self.k, pm.COMP_AUTOPILOT, mavlink2.MAV_CMD_NAV_TAKEOFF,
+                                           [0, 0, 0, math.nan, math.nan, math.nan, takeoff_alt_m]))
+
+    # ---- in ----------------------------------------------------------------------------
+
+    def _receive(self, now: float) -> int:
+        n = 0
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except (ConnectionRefusedError, ConnectionResetError):
+                self.send_errors += 1  # ICMP port unreachable from an earlier send: nobody listens yet
+                continue
+            except OSError:
+                self.send_errors += 1
+                return n
+            n += 1
+            dec = pm.decode(self.mav, data)
+            self.bad_packets += dec.bad
+            self.rejected_signature += dec.rejected_signature
+            ours = False
+            for msg in dec.messages:
+                if pm.source(msg) != (self.k, pm.COMP_AUTOPILOT):
+                    continue  # another vehicle's or component's traffic
+                ours = True
+                self.messages_in += 1
+                self._take(msg, now)
+            if ours and self._fc is None:
+                self._fc = (str(addr[0]), int(addr[1]))  # udpin: answer the autopilot we heard
+
+    def _take(self, msg: pm.MAVLinkMessage, now: float) -> None:
+        t = pm.msg_type(msg)
+        if t == "LOCAL_POSITION_NED":
+            self.local_position = pm.parse_local_position(msg)
+            self.last_position_s = now
+        elif t == "HEARTBEAT":
+            self.heartbeat = pm.parse_heartbeat(msg)
+            self.last_heartbeat_s = now
+        elif t == "GLOBAL_POSITION_INT":
+            self.global_position = pm.parse_global_position(msg)
+        elif t == "POSITION_TARGET_LOCAL_NED":
+            self.echoed_target = pm.parse_setpoint(msg)
+        elif t == "SYS_STATUS":
+            self.power = pm.parse_power(msg)
+        elif t == "BATTERY_STATUS":
+            self.battery = pm.parse_power(msg)
+        elif t == "NAMED_VALUE_FLOAT":
+            nv = pm.parse_named_value(msg)
+            if nv is not None:
+                self.named_values[nv.name] = nv.value
+        elif t == "COMMAND_ACK":
+            ack = cast(mavlink2.MAVLink_command_ack_message, msg)
+            self.acks[int(ack.command)] = int(ack.result)
+
+    def tick(self, now_s: float | None = None) -> None:
+        """Read all waiting telemetry; re-send the setpoint and the HEARTBEAT when due. Never blocks."""
+        with self._lock:
+            now = self._now(now_s)
+            self._receive(now)
+            if now >= self._next_heartbeat_s:
+                self._send(pm.heartbeat_companion())
+                self._next_heartbeat_s = now + self.heartbeat_period_s
+            if self._target is not None and now >= self._next_setpoint_s:
+                self._send_setpoint(now)
+                self._next_setpoint_s = now + self.setpoint_period_s
+
+    def wait_for(self, predicate: Callable[[FlightControllerLink], bool], timeout_s: float,
+                 poll_s: float = 0.01) -> bool:
+        """Tick until `predicate(self)` holds or `timeout_s` passes (wall time); return whether it held."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._thread is None:
+                self.tick()
+            with self._lock:
+                if predicate(self):
+                    return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(poll_s)
+
+    # ---- background thread and life ----------------------------------------------------
+
+    def start(self, period_s: float = 0.02) -> None:
+        """Run `tick` every `period_s` in a daemon thread (for agent loops that block elsewhere)."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+
+        def run() -> None:
+            while not self._stop.wait(period_s):
+                self.tick()
+
+        self._thread = threading.Thread(target=run, name=f"mavlink-link-{self.k}", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+
+    def close(self) -> None:
+        self.stop()
+        self.sock.close()
+
+    def __enter__(self) -> FlightControllerLink:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
