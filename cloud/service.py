@@ -51,6 +51,8 @@ class Cloud:
         self.published_version = -1
         self.weights_blob = b""
         self.losses: list[float] = []
+        self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
+                       "alloc_s": 0.0}
 
     def live_ids(self) -> list[int]:
         alive = self.bus.live()
@@ -79,7 +81,10 @@ class Cloud:
     def learn(self, step: int) -> None:
         """Experiences of path step `step - 1` from every live agent, in UAV order; one gradient step."""
         assert self.learner is not None
+        ta = time.monotonic()
         got = self._barrier("uav/*/experience", step - 1)
+        self.timing["experience_wait_s"] += time.monotonic() - ta
+        ta = time.monotonic()
         if got:
             msgs = [self.mail.get("uav/*/experience", step - 1, i) for i in got]
             pairs = [m.arrays() for m in msgs]
@@ -95,9 +100,12 @@ class Cloud:
             if loss is not None:
                 self.losses.append(loss)
         self.mail.done_with("uav/*/experience", step - 1)
+        self.timing["train_s"] += time.monotonic() - ta
 
     def policy_ready(self, step: int) -> None:
+        ta = time.monotonic()
         self.publish_weights()
+        self.timing["weights_s"] += time.monotonic() - ta
         grad = self.learner.grad_steps if self.learner is not None else 0
         self.bus.publish(self.keys.policy, PolicyReady(
             step=step, weights_version=max(self.published_version, 0), grad_steps=grad,
@@ -106,6 +114,7 @@ class Cloud:
 
     # -- allocation ------------------------------------------------------------------------------
     def allocate(self, slot: int) -> None:
+        ta = time.monotonic()
         if not self.opts.realtime:
             self.mail.wait(lambda: self.mail.get("twin/slot", slot) is not None, self.opts.answer_timeout_s)
         else:
@@ -119,12 +128,15 @@ class Cloud:
                 self.queue[i] = self.mail.get("uav/*/telemetry", slot - 1, i).queue_bits
             self.mail.done_with("uav/*/telemetry", slot - 1)
         live = np.array(world.live, dtype=bool)
+        tb = time.monotonic()
+        self.timing["alloc_wait_s"] += tb - ta
         a = self.alloc(self.queue.copy(), np.array(world.gain))
         self.bus.publish(self.keys.alloc, Allocation(
             slot=slot, scheme=self.meta.alloc, f_hz=[float(v) for v in a.f_hz],  # type: ignore[attr-defined]
             p_w=[float(v) for v in a.p_w], share=[float(v) for v in a.share],  # type: ignore[attr-defined]
             live=[bool(v) for v in live], objective=float(a.objective)))  # type: ignore[attr-defined]
         self.mail.done_with("twin/slot", slot)
+        self.timing["alloc_s"] += time.monotonic() - tb
 
     def run(self) -> None:
         sps = self.scn.fleet.slots_per_step
@@ -142,6 +154,7 @@ class Cloud:
             self.learn(-(-self.meta.slots // sps))  # the last step's transition, as the engine does
         if self.save_model is not None and self.learner is not None:
             self.learner.save(self.save_model)
+        log.info("cloud timing: %s", {k: round(v, 2) for k, v in self.timing.items()})
 
 
 def serve_cloud(opts: ServiceOptions, bus: Bus, load_model: Path | None = None,

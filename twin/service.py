@@ -70,6 +70,7 @@ class Twin:
         self.live = np.ones(self.k, dtype=bool)
         self.slot_period_s = scn.slot_s / opts.speed
         self.skipped = 0
+        self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0, "telemetry_wait_s": 0.0}
 
     def agents(self) -> list[str]:
         return [agent_service(i) for i in range(self.k)]
@@ -145,17 +146,25 @@ class Twin:
         slot = step = 0
         while slot < self.spec.slots:
             self.refresh_live()
+            ta = time.monotonic()
             self.publish_squares(step)
+            tb = time.monotonic()
             actions = self.gather_actions(step, t0 + (slot + 1) * self.slot_period_s)
+            self.timing["squares_s"] += tb - ta
+            self.timing["actions_wait_s"] += time.monotonic() - tb
             self.state = w.move_uavs(self.static, self.state,
                                      waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area),
                                      self.streams)
             for _ in range(min(sps, self.spec.slots - slot)):
                 if self.opts.realtime:
                     self.mail.wait(lambda: False, max(0.0, t0 + (slot + 1) * self.slot_period_s - time.monotonic()))
+                tc = time.monotonic()
                 self.run_slot(step)
+                td = time.monotonic()
                 if not self.opts.realtime:
                     self._wait_answers("uav/*/telemetry", slot)
+                self.timing["slots_s"] += td - tc
+                self.timing["telemetry_wait_s"] += time.monotonic() - td
                 self.mail.done_with("uav/*/telemetry", slot)
                 slot += 1
             step += 1
@@ -171,6 +180,7 @@ class Twin:
                        sensor_buffer_bits=w.sensor_buffer_bits(self.state), urgency=float(
                            self.state.sensors.staleness.mean()))
         self.bus.publish(self.keys.done, done)
+        log.info("twin timing over %d slots: %s", slot, {k: round(v, 2) for k, v in self.timing.items()})
         publish_health(self.bus, {"slot": slot, "skipped_answers": self.skipped})
         return done
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -232,13 +233,27 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        code: int = args.func(args)
+        code: int = _profiled(args) if os.environ.get("UAVMEC_PROFILE") else args.func(args)
     except (ConfigError, ValueError, FileNotFoundError, ServiceError, RuntimeError, TimeoutError) as err:
         print(f"uavmec: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("uavmec: interrupted", file=sys.stderr)
         return 130
+    return code
+
+
+def _profiled(args: argparse.Namespace) -> int:
+    """UAVMEC_PROFILE=DIR: write a cProfile of this command to DIR/<command>-<pid>.prof."""
+    import cProfile
+
+    out = Path(os.environ["UAVMEC_PROFILE"])
+    out.mkdir(parents=True, exist_ok=True)
+    prof = cProfile.Profile()
+    try:
+        code: int = prof.runcall(args.func, args)
+    finally:
+        prof.dump_stats(out / f"{args.command}-{os.getpid()}.prof")
     return code
 
 
