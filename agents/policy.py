@@ -1,168 +1,124 @@
-"""The DQN path planner's policy: Q-network, exploration schedule and epsilon-greedy choice (SPEC §1.9).
+"""The DQN path planner's acting side: the network in numpy, exploration and epsilon-greedy (SPEC §1.9).
 
-Pure library code (torch + numpy, no transport, no files). One network is shared by all K UAVs and
-trained centrally by `cloud.learner.Learner`; the in-process engine and the distributed agents both
-act through `Policy`, which can receive versioned weights as bytes (`weights_bytes` /
-`load_weights_bytes`).
+Pure numpy (agent processes need no torch; the learner trains the same network in torch,
+`cloud.network.QNetwork`). One network is shared by all K UAVs and trained centrally; the engine
+and the distributed agents act through `Policy`, whose weights come as RAW_FORMAT payloads.
 
-Reproducibility notes (DESIGN.md §2):
+Reproducibility (DESIGN.md §2):
 
 * `select_actions` always consumes the same amount of its random stream (K uniforms, then K random
   actions), whatever the outcome, so an agent's stream stays in step with the engine's.
-* The standard forward pass is **not** bitwise equal between batch sizes on CPU (oneDNN's
-  convolution and MKL's GEMM vs GEMV pick different reduction orders by batch size; differences
-  ~1e-8 on Q-values of O(0.1)), which could flip a near-tied argmax between the batched engine and
-  a distributed agent that infers alone. Acting therefore uses `QNetwork.act_forward`: native
-  convolutions (oneDNN off) and the fully connected layers as one matrix-vector product per sample
-  (`bmm`), so each sample's Q-values are computed the same way whatever the batch: batched over K
-  in the engine, bitwise equal to each agent's batch-1 call. Training uses the fast standard pass.
+* `ActingNet` computes each sample with its own matrix products, so its Q-values do not depend on
+  the batch size: the engine's batched call and an agent's single call agree bit for bit (torch's
+  standard CPU kernels do not: they choose reduction orders by batch size).
 """
 
 from __future__ import annotations
 
-import io
 import math
 from typing import NamedTuple
 
 import numpy as np
-import torch
+from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
-from torch import nn
 
 from uavmec.config import Learning
 
 N_ACTIONS = 9
 """|Psi|: headings m*pi/4, m = 0..7, plus hover (index 8) (SPEC §1.3)."""
 
-WEIGHTS_FORMAT = "uavmec.qnet/1"
-"""Tag inside every weight blob; bumped when the payload layout changes."""
-
 FloatArray = NDArray[np.float32]
+RAW_FORMAT = "uavmec.qnet.f32le/1"
+"""Weight payload of broadcasts: every parameter in state_dict order (conv1.weight, conv1.bias, ...,
+fc2.bias) as float32 little-endian, concatenated: no pickling, so it is fast and safe to receive."""
 IntArray = NDArray[np.int64]
 
 
-def configure_torch(threads: int = 1, *, deterministic: bool = True) -> None:
-    """Process-level torch setup for agents and workers: `threads` intra-op threads (DESIGN.md §5).
-
-    With `deterministic`, asks torch for deterministic kernels (`warn_only`, so an op without one
-    warns instead of failing; on CPU this costs nothing measurable). This is the process's choice,
-    so the library never calls it on its own.
-    """
-    torch.set_num_threads(threads)
-    try:
-        torch.set_num_interop_threads(threads)
-    except RuntimeError:
-        # Only settable once, before any inter-op parallel work has started; keep what is there.
-        pass
-    if deterministic:
-        torch.use_deterministic_algorithms(True, warn_only=True)
-
-
-def _generator(seed: int | torch.Generator) -> torch.Generator:
-    if isinstance(seed, torch.Generator):
-        return seed
-    return torch.Generator().manual_seed(int(seed))
-
-
-def _conv_out(size: int, kernel: int, stride: int) -> int:
+def conv_out(size: int, kernel: int, stride: int) -> int:
     return (size - kernel) // stride + 1
 
 
-class QNetwork(nn.Module):
-    """The Mnih 2015 CNN of SPEC §1.9: Q(o, .; theta) for one observation map.
+# (name, kernel, stride) of the Mnih CNN's convolutions, and its layer widths.
+_CONVS = (("conv1", 8, 4), ("conv2", 4, 2), ("conv3", 3, 1))
+_CHANNELS = (1, 32, 64, 64)
+_HIDDEN = 512
 
-    Conv(1->32, 8x8, s4) -> ReLU -> Conv(32->64, 4x4, s2) -> ReLU -> Conv(64->64, 3x3, s1) -> ReLU
-    -> FC(3136->512) -> ReLU -> FC(512->9). Spatial sizes 84 -> 20 -> 9 -> 7; 1,682,601 parameters
-    at `grid = 84`.
 
-    Input: (B, 1, grid, grid) float32, the observation O / Phi_u (SPEC §1.7). Output: (B, n_actions)
-    float32 Q-values (discounted return in reward units, bits / 1e6).
+def param_shapes(grid: int = 84, n_actions: int = N_ACTIONS) -> dict[str, tuple[int, ...]]:
+    """Parameter names and shapes in state_dict order (the RAW_FORMAT payload's layout)."""
+    size = grid
+    shapes: dict[str, tuple[int, ...]] = {}
+    for (name, k, s), c_in, c_out in zip(_CONVS, _CHANNELS[:-1], _CHANNELS[1:], strict=True):
+        shapes[f"{name}.weight"] = (c_out, c_in, k, k)
+        shapes[f"{name}.bias"] = (c_out,)
+        size = conv_out(size, k, s)
+    if size < 1:
+        raise ValueError(f"grid {grid} is too small for the Mnih CNN (needs >= 36)")
+    flat = _CHANNELS[-1] * size * size
+    shapes.update({"fc1.weight": (_HIDDEN, flat), "fc1.bias": (_HIDDEN,),
+                   "fc2.weight": (n_actions, _HIDDEN), "fc2.bias": (n_actions,)})
+    return shapes
 
-    Initialisation is PyTorch's default (Kaiming-uniform weights with a = sqrt(5), biases
-    U(-1/sqrt(fan_in), 1/sqrt(fan_in))), drawn from `seed` (an int or a torch.Generator) and never
-    from torch's global generator, so construction is deterministic and has no side effects.
+
+class ActingNet:
+    """The Q-network's forward pass in numpy, for acting (SPEC §1.9 architecture).
+
+    Every layer is one float32 matrix product per sample (im2col + matmul for the convolutions),
+    so a sample's Q-values do not depend on the batch it is in: the engine's batched call over K
+    UAVs and an agent's call for its own UAV agree bit for bit. `params` may be views of a weight
+    payload or of the learner's live torch parameters (no copies).
     """
 
-    def __init__(self, seed: int | torch.Generator = 0, *, grid: int = 84,
-                 n_actions: int = N_ACTIONS) -> None:
-        super().__init__()
-        s1 = _conv_out(grid, 8, 4)
-        s2 = _conv_out(s1, 4, 2)
-        s3 = _conv_out(s2, 3, 1)
-        if s3 < 1:
-            raise ValueError(f"grid {grid} is too small for the Mnih CNN (needs >= 36)")
+    def __init__(self, params: dict[str, NDArray[np.float32]], grid: int = 84) -> None:
+        shapes = param_shapes(grid, int(params["fc2.bias"].shape[0]) if "fc2.bias" in params else N_ACTIONS)
+        if list(params) != list(shapes) or any(params[k].shape != v for k, v in shapes.items()):
+            raise ValueError("parameters do not match the Mnih CNN layout")
+        self.params = params
         self.grid = grid
-        self.n_actions = n_actions
-        self.flat_features = 64 * s3 * s3
-        # Built on the meta device (no memory, no global-RNG draws), then materialised and initialised
-        # from our own generator.
-        meta = torch.device("meta")
-        self.conv1 = nn.Conv2d(1, 32, 8, stride=4, device=meta)
-        self.conv2 = nn.Conv2d(32, 64, 4, stride=2, device=meta)
-        self.conv3 = nn.Conv2d(64, 64, 3, stride=1, device=meta)
-        self.fc1 = nn.Linear(self.flat_features, 512, device=meta)
-        self.fc2 = nn.Linear(512, n_actions, device=meta)
-        self.to_empty(device=torch.device("cpu"))
-        self.reset_parameters(seed)
 
-    def reset_parameters(self, seed: int | torch.Generator = 0) -> None:
-        """Re-draw every parameter with PyTorch's default layer init from `seed`, layer by layer."""
-        gen = _generator(seed)
-        layers: tuple[nn.Conv2d | nn.Linear, ...] = (self.conv1, self.conv2, self.conv3, self.fc1, self.fc2)
-        with torch.no_grad():
-            for layer in layers:
-                nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5), generator=gen)
-                fan_in = layer.weight[0].numel()
-                bound = 1.0 / math.sqrt(fan_in)
-                bias = layer.bias
-                assert bias is not None
-                bias.uniform_(-bound, bound, generator=gen)
+    @classmethod
+    def from_payload(cls, payload: bytes | memoryview, grid: int = 84, n_actions: int = N_ACTIONS) -> ActingNet:
+        """Views into a RAW_FORMAT payload; ValueError if its size or values do not fit."""
+        flat = np.frombuffer(payload, dtype="<f4")
+        shapes = param_shapes(grid, n_actions)
+        total = sum(int(np.prod(s)) for s in shapes.values())
+        if flat.size != total:
+            raise ValueError(f"weight payload holds {flat.size} values, the network has {total}")
+        # A float64 sum of float32 values is finite exactly when every value is (no overflow possible).
+        if not math.isfinite(float(flat.sum(dtype=np.float64))):
+            raise ValueError("weight payload has a non-finite value")
+        params, i = {}, 0
+        for name, shape in shapes.items():
+            n = int(np.prod(shape))
+            params[name] = flat[i:i + n].reshape(shape)
+            i += n
+        return cls(params, grid)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1, grid, grid) float32 -> (B, n_actions) float32."""
-        h = torch.relu(self.conv1(x))
-        h = torch.relu(self.conv2(h))
-        h = torch.relu(self.conv3(h))
-        h = torch.relu(self.fc1(h.flatten(1)))
-        out: torch.Tensor = self.fc2(h)
+    def payload(self) -> bytes:
+        """The RAW_FORMAT payload of these parameters."""
+        return np.concatenate([p.astype("<f4", copy=False).ravel() for p in self.params.values()]).tobytes()
+
+    def __call__(self, x: NDArray[np.float32]) -> NDArray[np.float32]:
+        """(B, 1, grid, grid) float32 -> (B, n_actions) float32 Q-values."""
+        p = self.params
+        h = np.ascontiguousarray(x, dtype=np.float32)
+        for name, k, s in _CONVS:
+            h = np.maximum(_conv(h, p[f"{name}.weight"], p[f"{name}.bias"], k, s), np.float32(0))
+        h = h.reshape(h.shape[0], -1, 1)  # (B, 3136, 1): W @ h per sample, W used in place (no transpose copy)
+        h = np.maximum(np.matmul(p["fc1.weight"], h) + p["fc1.bias"][:, None], np.float32(0))
+        out: NDArray[np.float32] = (np.matmul(p["fc2.weight"], h) + p["fc2.bias"][:, None])[:, :, 0]
         return out
 
 
-    def act_forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Inference whose per-sample result does not depend on the batch size (module docstring).
-
-        Every layer is one matrix product per sample (`unfold` + `bmm` for the convolutions, `bmm`
-        for the fully connected layers), so sample i's arithmetic is the same in a batch of 1 or of
-        K. Same function as `forward` (equal to ~1e-7), about 2-3x its CPU time at batch 9.
-        """
-        h = torch.relu(_conv_per_sample(x, self.conv1))
-        h = torch.relu(_conv_per_sample(h, self.conv2))
-        h = torch.relu(_conv_per_sample(h, self.conv3)).flatten(1)
-        h = torch.relu(_linear_per_sample(h, self.fc1))
-        return _linear_per_sample(h, self.fc2)
-
-
-def _conv_per_sample(x: torch.Tensor, layer: nn.Conv2d) -> torch.Tensor:
-    """Square conv without padding as im2col + one GEMM per sample."""
-    b, _, size, _ = x.shape
-    k, stride = layer.kernel_size[0], layer.stride[0]
-    out = _conv_out(size, k, stride)
-    cols = torch.nn.functional.unfold(x, k, stride=stride)  # (B, C*k*k, out*out)
-    weight = layer.weight.reshape(layer.out_channels, -1).expand(b, -1, -1)
-    bias = layer.bias
-    assert bias is not None
-    return (torch.bmm(weight, cols) + bias[None, :, None]).reshape(b, layer.out_channels, out, out)
-
-
-def _linear_per_sample(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
-    """x W^T + b as one matrix-vector product per sample."""
-    b = x.shape[0]
-    return torch.bmm(x[:, None, :], layer.weight.t().expand(b, -1, -1))[:, 0] + layer.bias
-
-
-def parameter_count(net: nn.Module) -> int:
-    """Number of scalar parameters (1,682,601 for the default QNetwork)."""
-    return sum(p.numel() for p in net.parameters())
+def _conv(x: NDArray[np.float32], w: NDArray[np.float32], b: NDArray[np.float32], k: int,
+          stride: int) -> NDArray[np.float32]:
+    """Valid square convolution as im2col + one matmul per sample: (B, C, H, H) -> (B, O, h, h)."""
+    batch, channels = x.shape[:2]
+    win = sliding_window_view(x, (k, k), axis=(2, 3))[:, :, ::stride, ::stride]  # (B, C, h, h, k, k)
+    out = win.shape[2]
+    cols = np.ascontiguousarray(win.transpose(0, 1, 4, 5, 2, 3)).reshape(batch, channels * k * k, out * out)
+    y = np.matmul(w.reshape(w.shape[0], -1), cols) + b[None, :, None]
+    return y.reshape(batch, w.shape[0], out, out)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -191,7 +147,7 @@ def epsilon(step: int, cfg: Learning, slots_per_step: int) -> float:
     return float(cfg.eps_start * cfg.eps_decay ** (step - reset_step))
 
 
-def select_actions(q_values: ArrayLike | torch.Tensor, eps: float, rng: np.random.Generator) -> IntArray:
+def select_actions(q_values: ArrayLike, eps: float, rng: np.random.Generator) -> IntArray:
     """Epsilon-greedy choice for K UAVs (SPEC §1.9, Alg. 1; §3 item 5).
 
     q_values: (K, A) Q-values. For each UAV k a fresh u_k ~ U[0, 1) is drawn; if u_k < eps the action
@@ -201,7 +157,7 @@ def select_actions(q_values: ArrayLike | torch.Tensor, eps: float, rng: np.rando
     `rng.random(K)`, then `rng.integers(0, A, K)`. A distributed agent with K = 1 and its own stream
     therefore stays in step with itself across processes. Returns (K,) int64.
     """
-    q = q_values.detach().cpu().numpy() if isinstance(q_values, torch.Tensor) else np.asarray(q_values)
+    q = np.asarray(q_values)
     if q.ndim != 2 or q.shape[1] < 1:
         raise ValueError(f"q_values must be (K, A), got shape {q.shape}")
     if not np.all(np.isfinite(q)):
@@ -211,65 +167,6 @@ def select_actions(q_values: ArrayLike | torch.Tensor, eps: float, rng: np.rando
     random_actions = rng.integers(0, n_actions, size=k, dtype=np.int64)
     greedy = np.argmax(q, axis=1).astype(np.int64)
     return np.where(u < eps, random_actions, greedy).astype(np.int64)
-
-
-# ---------------------------------------------------------------------------------------------
-# Weight blobs
-
-
-class WeightsBlob(NamedTuple):
-    """A decoded weight broadcast."""
-
-    state_dict: dict[str, torch.Tensor]
-    version: int
-    """Monotone counter of the sender (the learner uses its gradient-step count)."""
-
-
-def encode_weights(state_dict: dict[str, torch.Tensor], version: int) -> bytes:
-    """Serialise a QNetwork state dict and its version (torch.save; about 6.7 MB for the default net)."""
-    buf = io.BytesIO()
-    payload = {"format": WEIGHTS_FORMAT, "version": int(version),
-               "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()}}
-    torch.save(payload, buf)
-    return buf.getvalue()
-
-
-def decode_weights(data: bytes) -> WeightsBlob:
-    """Inverse of `encode_weights`; raises ValueError on anything that is not such a blob."""
-    try:
-        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several unpickling error types
-        raise ValueError(f"not a weight blob: {err}") from err
-    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
-        raise ValueError(f"not a {WEIGHTS_FORMAT} weight blob")
-    return WeightsBlob(state_dict=payload["state_dict"], version=int(payload["version"]))
-
-
-RAW_FORMAT = "uavmec.qnet.f32le/1"
-"""Weight payload for broadcasts: every state_dict tensor, in state_dict order, as float32 little-endian,
-concatenated (no pickling: fast to build and to load, and safe to receive)."""
-
-
-def weights_payload(net: nn.Module) -> bytes:
-    """The network's parameters as a RAW_FORMAT payload (6.7 MB for the default QNetwork)."""
-    parts = [t.detach().cpu().numpy().astype("<f4", copy=False).ravel() for t in net.state_dict().values()]
-    return np.concatenate(parts).tobytes()
-
-
-def load_weights_payload(net: nn.Module, payload: bytes) -> None:
-    """Copy a RAW_FORMAT payload into `net`; ValueError if its size does not fit the architecture."""
-    flat = np.frombuffer(payload, dtype="<f4")
-    sd = net.state_dict()
-    total = sum(t.numel() for t in sd.values())
-    if flat.size != total:
-        raise ValueError(f"weight payload holds {flat.size} values, the network has {total}")
-    if not np.all(np.isfinite(flat)):
-        raise ValueError("weight payload has a non-finite value")
-    out, i = {}, 0
-    for name, t in sd.items():
-        out[name] = torch.from_numpy(flat[i:i + t.numel()].copy()).reshape(t.shape)
-        i += t.numel()
-    net.load_state_dict(out, strict=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -288,44 +185,30 @@ class Decision(NamedTuple):
 
 
 class Policy:
-    """Acting side of the shared DQN: a QNetwork, the exploration schedule and versioned weights.
+    """Acting side of the shared DQN: an ActingNet, the exploration schedule and the weights' version.
 
-    The in-process engine holds one Policy (usually around the learner's online net, `net=`); each
-    distributed agent holds its own and refreshes it from broadcast weight blobs.
+    The in-process engine holds one over the learner's live parameters; each distributed agent holds
+    its own and replaces its net from broadcast payloads (`load_payload`).
     """
 
-    def __init__(self, cfg: Learning, slots_per_step: int, *, net: QNetwork | None = None,
-                 seed: int | torch.Generator = 0, version: int = 0) -> None:
+    def __init__(self, cfg: Learning, slots_per_step: int, net: ActingNet, version: int = 0) -> None:
         self.cfg = cfg
         self.slots_per_step = slots_per_step
-        self.net = net if net is not None else QNetwork(seed, grid=cfg.grid)
+        self.net = net
         self.version = version
 
-    # -- inference ------------------------------------------------------------------------------
-    def _as_batch(self, obs: ArrayLike) -> torch.Tensor:
+    def _as_batch(self, obs: ArrayLike) -> NDArray[np.float32]:
         arr = np.ascontiguousarray(obs, dtype=np.float32)
         g = self.net.grid
         if arr.ndim == 3 and arr.shape[1:] == (g, g):
             arr = arr[:, None]
         if arr.ndim != 4 or arr.shape[1:] != (1, g, g):
             raise ValueError(f"observations must be (K, {g}, {g}) or (K, 1, {g}, {g}), got {arr.shape}")
-        return torch.from_numpy(arr)
+        return arr
 
     def q_values(self, obs: ArrayLike) -> FloatArray:
-        """Q(o_k, .; theta) for (K, grid, grid) float32 observations -> (K, A) float32.
-
-        Batched, and bitwise equal to K batch-1 calls (`QNetwork.act_forward`).
-        """
-        x = self._as_batch(obs)
-        was_training = self.net.training
-        self.net.eval()
-        try:
-            with torch.no_grad():
-                q = self.net.act_forward(x)
-        finally:
-            self.net.train(was_training)
-        out: FloatArray = q.numpy().astype(np.float32, copy=False)
-        return out
+        """Q(o_k, .; theta) for (K, grid, grid) float32 observations -> (K, A) float32 (batch-independent)."""
+        return self.net(self._as_batch(obs))
 
     def decide(self, obs: ArrayLike, step: int, rng: np.random.Generator) -> Decision:
         """Epsilon-greedy actions at path step `step` (SPEC §1.9 steps 1-2), with what they used."""
@@ -337,33 +220,7 @@ class Policy:
         """(K, grid, grid) float32 observations at path step `step` -> (K,) int64 actions."""
         return self.decide(obs, step, rng).actions
 
-    # -- weights --------------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """The network's parameters (tensors shared with the live net)."""
-        return self.net.state_dict()
-
-    def load_state_dict(self, state_dict: dict[str, torch.Tensor], version: int | None = None) -> None:
-        """Replace the network's parameters (strict: every key, every shape); optionally set the version."""
-        self.net.load_state_dict(state_dict, strict=True)
-        if version is not None:
-            self.version = int(version)
-
-    def weights_bytes(self) -> bytes:
-        """The current weights and version as one blob (what the cloud broadcasts)."""
-        return encode_weights(self.net.state_dict(), self.version)
-
-    def load_weights_bytes(self, data: bytes) -> int:
-        """Load a blob from `weights_bytes` / `Learner.weights_bytes`; returns (and adopts) its version.
-
-        No ordering check: an agent that may see blobs out of order compares versions itself.
-        """
-        blob = decode_weights(data)
-        self.load_state_dict(blob.state_dict, version=blob.version)
-        return blob.version
-
-    @classmethod
-    def from_weights_bytes(cls, data: bytes, cfg: Learning, slots_per_step: int) -> Policy:
-        """A new Policy holding the weights and version of a blob."""
-        policy = cls(cfg, slots_per_step)
-        policy.load_weights_bytes(data)
-        return policy
+    def load_payload(self, payload: bytes | memoryview, version: int) -> None:
+        """Adopt broadcast weights (RAW_FORMAT) of a version; ValueError (and no change) if they do not fit."""
+        self.net = ActingNet.from_payload(payload, self.net.grid, N_ACTIONS)
+        self.version = int(version)

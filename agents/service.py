@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from agents.edge import serve
 from agents.pilot import Choice, PolicyName, agent_streams, decide, observation_of
-from agents.policy import RAW_FORMAT, Policy, load_weights_payload
+from agents.policy import RAW_FORMAT, ActingNet, Policy, param_shapes
 from cloud.lyapunov import optimal_frequency
 from protocol.codec import ProtocolError, decode_weights
 from protocol.keys import agent_service
@@ -42,6 +42,23 @@ from uavmec.service import ServiceOptions, fetch_meta, publish_health, scenario_
 log = logging.getLogger("uavmec.agent")
 
 
+class Pending(NamedTuple):
+    """The path step whose experience waits for its reward and next observation."""
+
+    step: int
+    obs: np.ndarray
+    action: int
+
+
+class Sensed(NamedTuple):
+    """What a square gives an agent at a path step."""
+
+    step: int
+    square: np.ndarray
+    obs: np.ndarray | None
+    uav_xy: np.ndarray
+
+
 class Agent:
     """Agent k's state and loop."""
 
@@ -57,14 +74,20 @@ class Agent:
                                   "twin/done": Route(RunDone, None)}, scn.fleet.count)
         self.streams = [agent_streams(scn.seed, k)]
         self.policy: PolicyName = meta.policy
-        self.net = Policy(scn.learning, scn.fleet.slots_per_step) if meta.policy == "dqn" else None
+        self.net = None
+        if meta.policy == "dqn":  # zero weights until the cloud's arrive (it acts only after they do)
+            zeros = {n: np.zeros(shape, dtype=np.float32) for n, shape in param_shapes(scn.learning.grid).items()}
+            self.net = Policy(scn.learning, scn.fleet.slots_per_step, ActingNet(zeros, scn.learning.grid), -1)
         self.weights_version = -1
         self.queue = np.zeros(1, dtype=np.int64)
         self.last_alloc: Allocation | None = None
         self.fallbacks = 0
-        self.pending: tuple[np.ndarray, int, float] | None = None
+        self.pending: Pending | None = None
+        self.cache: Sensed | None = None
+        self.step_bits: dict[int, int] = {}
+        self.step_seen: dict[int, int] = {}
+        self.mail.on_message = self.on_message
         self.action = 8
-        self.collected_step = 0
 
     # -- weights ---------------------------------------------------------------------------------
     def adopt_weights(self) -> None:
@@ -75,12 +98,11 @@ class Agent:
             self.bus.reject("schema", f"weights format {w.header.format!r}")
             return
         try:
-            load_weights_payload(self.net.net, w.payload)
+            self.net.load_payload(w.payload, w.header.version)
         except ValueError as err:
             self.bus.reject("range", f"weights: {err}")
             return
         self.weights_version = w.header.version
-        self.net.version = w.header.version
 
     def fetch_weights(self) -> None:
         """Ask the cloud for its current weights (a late joiner or a restart)."""
@@ -105,24 +127,59 @@ class Agent:
             log.warning("agent %d: no %s within %.1f s", self.k, what, timeout_s)
         return ok
 
-    def path_step(self, step: int) -> bool:
-        """Observe, report the previous experience, decide and announce; False if the run ended."""
-        if not self.wait_for(lambda: self.mail.get("uav/*/square", step, self.k) is not None
-                             or "twin/done" in self.mail.latest, f"square of step {step}", self._timeout()):
-            return True
-        sq: SensorSquare | None = self.mail.take("uav/*/square", step, self.k)
+    def steps_slots(self, step: int) -> int:
+        sps = self.scn.fleet.slots_per_step
+        return max(0, min(sps, self.meta.slots - step * sps))
+
+    def on_message(self, topic: str, msg: Any) -> None:
+        """Runs as messages are filed: count the step's collected bits, send an experience early."""
+        if topic == "uav/*/collect" and msg.uav_id == self.k:
+            step = msg.slot // self.scn.fleet.slots_per_step
+            self.step_bits[step] = self.step_bits.get(step, 0) + msg.collected_bits
+            self.step_seen[step] = self.step_seen.get(step, 0) + 1
+        if topic in ("uav/*/collect", "uav/*/square"):
+            self.try_experience()
+
+    def sensed(self, step: int) -> Sensed | None:
+        """The observation of step `step`, from its square (computed once)."""
+        if self.cache is not None and self.cache.step == step:
+            return self.cache
+        sq: SensorSquare | None = self.mail.get("uav/*/square", step, self.k)
         if sq is None:
-            return False
+            return None
         uav_xy = np.column_stack([sq.uav_x_m, sq.uav_y_m])
-        ids = np.array([self.k])
         square = sq.phi()[None]
-        obs = observation_of(square, uav_xy, ids, self.scn) if self.policy == "dqn" else None
-        if self.pending is not None and obs is not None:
-            o, a, r = self.pending
-            self.bus.publish(self.keys.uav(self.k, "experience"), Experience(
-                step=step - 1, uav_id=self.k, action=a, reward=r, grid=self.scn.learning.grid,
-                obs=pack_array(o, "<f4"), next_obs=pack_array(obs[0], "<f4")))
-            self.pending = None
+        obs = observation_of(square, uav_xy, np.array([self.k]), self.scn) if self.policy == "dqn" else None
+        self.cache = Sensed(step, square, obs, uav_xy)
+        return self.cache
+
+    def try_experience(self) -> None:
+        """Send (o, j, rew, o') of the pending step once its reward and o' are known.
+
+        Both are known before this agent has served the step's slots (the reward is the bits the
+        twin says it collected, o' comes from the next square), so the cloud can train meanwhile.
+        """
+        p = self.pending
+        if p is None or self.step_seen.get(p.step, 0) < self.steps_slots(p.step):
+            return
+        nxt = self.sensed(p.step + 1)
+        if nxt is None or nxt.obs is None:
+            return
+        reward = self.step_bits.get(p.step, 0) / self.scn.learning.reward_scale_bits
+        self.bus.publish(self.keys.uav(self.k, "experience"), Experience(
+            step=p.step, uav_id=self.k, action=p.action, reward=reward, grid=self.scn.learning.grid,
+            obs=pack_array(p.obs, "<f4"), next_obs=pack_array(nxt.obs[0], "<f4")))
+        log.debug("agent %d: experience of step %d sent", self.k, p.step)
+        self.pending = None
+
+    def path_step(self, step: int) -> bool:
+        """Observe, decide and announce (the previous experience went out when o(step) was known);
+        False if the run ended."""
+        if not self.wait_for(lambda: self.sensed(step) is not None, f"square of step {step}", self._timeout()):
+            return "twin/done" not in self.mail.latest  # the twin ended the run: stop; else go on waiting
+        seen = self.sensed(step)
+        assert seen is not None
+        self.try_experience()
         if step * self.scn.fleet.slots_per_step >= self.meta.slots:
             return False  # the final square only closes the last experience
         if self.net is not None:
@@ -135,17 +192,23 @@ class Agent:
                                   and self.mail.weights.header.version >= ready.weights_version,
                                   f"weights v{ready.weights_version}", self._timeout())
             self.adopt_weights()
-        choice: Choice = decide(self.policy, step, square, obs, uav_xy, ids, self.scn, self.streams, self.net,
-                                explore_on=self.meta.learn)
+        ids = np.array([self.k])
+        choice: Choice = decide(self.policy, step, seen.square, seen.obs, seen.uav_xy, ids, self.scn, self.streams,
+                                self.net, explore_on=self.meta.learn)
         self.action = int(choice.actions[0])
-        target = waypoints(uav_xy[ids], choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
+        target = waypoints(seen.uav_xy[ids], choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
         self.bus.publish(self.keys.uav(self.k, "action"), AgentAction(
             step=step, uav_id=self.k, action=self.action, target_x_m=float(target[0]), target_y_m=float(target[1]),
             epsilon=choice.epsilon, weights_version=max(self.weights_version, 0)))
         if choice.observation is not None and self.meta.learn:
-            self.pending = (choice.observation[0], self.action, 0.0)
+            if self.pending is not None:
+                log.debug("agent %d: experience of step %d still pending at step %d", self.k, self.pending.step, step)
+            self.pending = Pending(step, choice.observation[0], self.action)
+            self.try_experience()  # its reward and o' may be in already (the twin runs ahead)
         self.mail.done_with("uav/*/square", step)
         self.mail.done_with("cloud/policy", step)
+        self.step_bits.pop(step - 1, None)
+        self.step_seen.pop(step - 1, None)
         return True
 
     # -- one slot --------------------------------------------------------------------------------
@@ -170,7 +233,6 @@ class Agent:
         step = serve(self.queue, np.array([col.collected_bits]), np.array([f]), np.array([p]), np.array([a]),
                      np.array([col.gain]), scn.compute, scn.radio, scn.slot_s)
         self.queue = step.queue_bits
-        self.collected_step += col.collected_bits
         self.bus.publish(self.keys.uav(self.k, "telemetry"), AgentTelemetry(
             slot=slot, uav_id=self.k, queue_bits=int(self.queue[0]), collected_bits=col.collected_bits,
             processed_bits=int(step.processed_bits[0]), offloaded_bits=int(step.offloaded_bits[0]),
@@ -186,21 +248,17 @@ class Agent:
     def run(self) -> None:
         sps = self.scn.fleet.slots_per_step
         slot = step = 0
-        while slot < self.meta.slots and "twin/done" not in self.mail.latest:
+        while slot < self.meta.slots:
             if not self.path_step(step):
                 break
             for _ in range(min(sps, self.meta.slots - slot)):
                 self.serve_slot(slot)
                 slot += 1
-            if self.pending is not None:
-                o, a, _ = self.pending
-                self.pending = (o, a, self.collected_step / self.scn.learning.reward_scale_bits)
-            self.collected_step = 0
             step += 1
             if step % 20 == 0:
                 publish_health(self.bus, {"slot": slot, "fallbacks": self.fallbacks})
-        if self.pending is not None:
-            self.path_step(step)  # the final square closes the last experience
+        if self.pending is not None:  # the final square closes the last experience
+            self.wait_for(lambda: self.pending is None, "the final square", self._timeout())
         publish_health(self.bus, {"slot": slot, "fallbacks": self.fallbacks})
 
 

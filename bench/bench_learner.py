@@ -16,7 +16,8 @@ import time
 import numpy as np
 import torch
 
-from agents.policy import Policy, configure_torch
+from agents.policy import ActingNet, Policy
+from cloud.network import acting_params, configure_torch
 from cloud.learner import Learner
 from uavmec.config import Learning
 
@@ -52,7 +53,7 @@ def main() -> None:
     step = iter(range(1, 10**9))
     train_ms = _median_ms(lambda: learner.train_step(alpha_step=next(step)), args.steps)
 
-    policy = Policy(cfg, 5, net=learner.online)
+    policy = Policy(cfg, 5, ActingNet(acting_params(learner.online)))
     obs = rng.standard_normal((k, 84, 84)).astype(np.float32)
     x = torch.from_numpy(obs[:, None])
 
@@ -71,7 +72,7 @@ def main() -> None:
     single_ms = _median_ms(singles, args.reps)
     print(f"torch threads: {args.threads}")
     print(f"train_step (batch {cfg.batch_size}): median {train_ms:.2f} ms over {args.steps} steps")
-    print(f"inference, {k} observations, acting pass (batch-independent): median {acting_ms:.2f} ms")
+    print(f"inference, {k} observations, numpy acting pass (batch-independent): median {acting_ms:.2f} ms")
     print(f"inference, {k} observations, standard forward (batched):      median {standard_ms:.2f} ms")
     print(f"inference, {k} separate batch-1 acting calls:                 median {single_ms:.2f} ms")
     print(f"acting pass batched == separate bitwise: {np.array_equal(policy.q_values(obs), singles())}")

@@ -31,7 +31,8 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
-from agents.policy import N_ACTIONS, QNetwork, encode_weights
+from agents.policy import N_ACTIONS
+from cloud.network import QNetwork, weights_payload
 from uavmec.config import Learning
 
 CHECKPOINT_FORMAT = "uavmec.learner/1"
@@ -433,9 +434,9 @@ class Learner:
                           alpha_mean=float(alpha.mean().item()), q_mean=float(q_taken.mean().item()),
                           target_synced=synced)
 
-    def weights_bytes(self) -> bytes:
-        """The online weights as a `agents.policy` blob, version = gradient steps taken."""
-        return encode_weights(self.online.state_dict(), self.grad_steps)
+    def weights_payload(self) -> bytes:
+        """The online weights as a RAW_FORMAT payload (its version is `grad_steps`)."""
+        return weights_payload(self.online)
 
     # -- checkpoints ---------------------------------------------------------------------------
     def save(self, path: str | Path, *, include_replay: bool = False) -> None:

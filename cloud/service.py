@@ -9,13 +9,15 @@ gradient step, the new weights, and PolicyReady (which weights act at this step)
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from agents.policy import RAW_FORMAT, weights_payload
+from agents.policy import RAW_FORMAT
+from cloud.network import weights_payload
 from cloud.learner import Learner
 from protocol.codec import encode_weights
 from protocol.keys import agent_service
@@ -51,6 +53,9 @@ class Cloud:
         self.published_version = -1
         self.weights_blob = b""
         self.losses: list[float] = []
+        self.trainer: threading.Thread | None = None
+        self.next_learn_step = 1
+        self.mail.on_message = lambda topic, msg: self.start_training() if topic == "uav/*/experience" else None
         self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
                        "alloc_s": 0.0}
 
@@ -78,29 +83,69 @@ class Cloud:
             self.bus.publish_bytes(self.keys.weights, self.weights_blob)
             self.published_version = version
 
-    def learn(self, step: int) -> None:
-        """Experiences of path step `step - 1` from every live agent, in UAV order; one gradient step."""
+    def _train(self, msgs: list[Experience], step: int) -> None:
+        """Push the experiences of step `step - 1` (UAV order) and take one gradient step (SPEC §1.9 6-8)."""
         assert self.learner is not None
         ta = time.monotonic()
-        got = self._barrier("uav/*/experience", step - 1)
-        self.timing["experience_wait_s"] += time.monotonic() - ta
-        ta = time.monotonic()
-        if got:
-            msgs = [self.mail.get("uav/*/experience", step - 1, i) for i in got]
-            pairs = [m.arrays() for m in msgs]
-            obs = np.stack([p[0] for p in pairs])
-            nxt = np.stack([p[1] for p in pairs])
-            # Reuse stored frames when o is the previous step's o' (the engine stores each frame once).
-            same = (self.prev_next_obs is not None and self.obs_ids is not None
-                    and self.prev_next_obs.shape == obs.shape and np.array_equal(self.prev_next_obs, obs))
-            tr = Transition(obs, self.obs_ids if same else None, np.array([m.action for m in msgs], dtype=np.int64),
-                            np.array([m.reward for m in msgs]))
-            self.obs_ids, loss = learn_step(self.learner, tr, nxt, step)
-            self.prev_next_obs = nxt
-            if loss is not None:
-                self.losses.append(loss)
-        self.mail.done_with("uav/*/experience", step - 1)
+        pairs = [m.arrays() for m in msgs]
+        obs = np.stack([p[0] for p in pairs])
+        nxt = np.stack([p[1] for p in pairs])
+        # Reuse stored frames when o is the previous step's o' (the engine stores each frame once).
+        same = (self.prev_next_obs is not None and self.obs_ids is not None
+                and self.prev_next_obs.shape == obs.shape and np.array_equal(self.prev_next_obs, obs))
+        tr = Transition(obs, self.obs_ids if same else None, np.array([m.action for m in msgs], dtype=np.int64),
+                        np.array([m.reward for m in msgs]))
+        self.obs_ids, loss = learn_step(self.learner, tr, nxt, step)
+        self.prev_next_obs = nxt
+        if loss is not None:
+            self.losses.append(loss)
         self.timing["train_s"] += time.monotonic() - ta
+
+    def start_training(self, *, partial: bool = False) -> bool:
+        """Begin the next gradient step in the background once its experiences are complete
+        (`partial`: with whichever live agents answered); True if a step is under way.
+
+        The agents send the experience of step s - 1 as soon as they have o(s), while the slots of
+        step s - 1 are still being served, so training overlaps those slots. The result does not
+        depend on timing: the batch is pushed in UAV order and only this thread touches the learner.
+        """
+        if self.trainer is not None:
+            return True
+        if not self.learning:
+            return False
+        step = self.next_learn_step
+        topic = "uav/*/experience"
+        live = self.live_ids()
+        if partial:
+            live = [i for i in live if self.mail.get(topic, step - 1, i) is not None]
+        if not live or not self.mail.have(topic, step - 1, live):
+            return False
+        msgs = [self.mail.get(topic, step - 1, i) for i in live]
+        self.mail.done_with(topic, step - 1)
+        self.trainer = threading.Thread(target=self._train, args=(msgs, step), name=f"train-{step}", daemon=True)
+        self.trainer.start()
+        return True
+
+    def learn(self, step: int) -> None:
+        """Make sure the gradient step for `step` (on the experiences of step - 1) has been taken.
+
+        Lock-step waits for every live agent's experience; real time takes what is there now. The
+        wait files messages, whose hook may itself start the step: hence the predicate.
+        """
+        assert step == self.next_learn_step, (step, self.next_learn_step)
+        ta = time.monotonic()
+        topic = "uav/*/experience"
+        if self.opts.realtime:
+            self.mail.drain()
+        elif not self.mail.wait(self.start_training, self.opts.answer_timeout_s):
+            log.warning("cloud: %s %d incomplete after %.0f s", topic, step - 1, self.opts.answer_timeout_s)
+        if not self.start_training(partial=True):  # nobody answered in time: no gradient step
+            self.mail.done_with(topic, step - 1)
+        if self.trainer is not None:
+            self.trainer.join()
+            self.trainer = None
+        self.timing["experience_wait_s"] += time.monotonic() - ta
+        self.next_learn_step = step + 1
 
     def policy_ready(self, step: int) -> None:
         ta = time.monotonic()
@@ -132,9 +177,9 @@ class Cloud:
         self.timing["alloc_wait_s"] += tb - ta
         a = self.alloc(self.queue.copy(), np.array(world.gain))
         self.bus.publish(self.keys.alloc, Allocation(
-            slot=slot, scheme=self.meta.alloc, f_hz=[float(v) for v in a.f_hz],  # type: ignore[attr-defined]
-            p_w=[float(v) for v in a.p_w], share=[float(v) for v in a.share],  # type: ignore[attr-defined]
-            live=[bool(v) for v in live], objective=float(a.objective)))  # type: ignore[attr-defined]
+            slot=slot, scheme=self.meta.alloc, f_hz=[float(v) for v in a.f_hz],
+            p_w=[float(v) for v in a.p_w], share=[float(v) for v in a.share],
+            live=[bool(v) for v in live], objective=float(a.objective)))
         self.mail.done_with("twin/slot", slot)
         self.timing["alloc_s"] += time.monotonic() - tb
 

@@ -7,7 +7,7 @@ its range), non_finite (NaN or inf), version (another schema version), oversized
 
 from __future__ import annotations
 
-import hashlib
+import zlib
 import struct
 from typing import Literal, TypeVar
 
@@ -133,26 +133,29 @@ def _kind_of(err: msgspec.DecodeError) -> ErrorKind:
 
 
 def encode_weights(version: int, payload: bytes, fmt: str) -> bytes:
-    """A weight broadcast: versioned, with the payload's SHA-256."""
-    header = encode(WeightsHeader(version=version, format=fmt, nbytes=len(payload),
-                                  sha256=hashlib.sha256(payload).hexdigest()))
+    """A weight broadcast: versioned, with the payload's CRC-32 (integrity, not authenticity: that is
+    the access-control profile's job)."""
+    header = encode(WeightsHeader(version=version, format=fmt, nbytes=len(payload), crc32=zlib.crc32(payload)))
     return _WEIGHTS_MAGIC + struct.pack("<I", len(header)) + header + payload
 
 
-def decode_weights(data: bytes | bytearray | memoryview) -> tuple[WeightsHeader, bytes]:
-    """(header, payload) of a weight broadcast; ProtocolError on any defect, checksum included."""
-    raw = bytes(data)
+def decode_weights(data: bytes | bytearray | memoryview) -> tuple[WeightsHeader, memoryview]:
+    """(header, payload) of a weight broadcast; ProtocolError on any defect, checksum included.
+
+    The payload is a view into `data` (a 6.7 MB blob reaches every agent at every path step: no copies).
+    """
+    raw = memoryview(data).cast("B")
     if len(raw) > MAX_WEIGHTS_BYTES:
         raise ProtocolError("oversized", f"weight blob of {len(raw)} bytes exceeds {MAX_WEIGHTS_BYTES}")
-    if len(raw) < 8 or raw[:4] != _WEIGHTS_MAGIC:
+    if len(raw) < 8 or bytes(raw[:4]) != _WEIGHTS_MAGIC:
         raise ProtocolError("malformed", "not a uavmec weight blob")
     (n,) = struct.unpack("<I", raw[4:8])
     if n > MAX_JSON_BYTES or 8 + n > len(raw):
         raise ProtocolError("malformed", "weight blob header length is wrong")
-    header = decode(raw[8:8 + n], WeightsHeader)
+    header = decode(bytes(raw[8:8 + n]), WeightsHeader)
     payload = raw[8 + n:]
     if len(payload) != header.nbytes:
         raise ProtocolError("malformed", f"weight payload has {len(payload)} bytes, header says {header.nbytes}")
-    if hashlib.sha256(payload).hexdigest() != header.sha256:
-        raise ProtocolError("checksum", "weight payload does not match its SHA-256")
+    if zlib.crc32(payload) != header.crc32:
+        raise ProtocolError("checksum", "weight payload does not match its CRC-32")
     return header, payload

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import Literal
 
 ROOT = "uavmec"
 _RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -87,7 +88,7 @@ class Keys:
     def weights(self) -> str:
         return f"{self.root}/cloud/weights"
 
-    def uav(self, k: int, topic: str) -> str:
+    def uav(self, k: int | Literal["*"], topic: str) -> str:
         """uav/<k>/<topic> for topic in UAV_TOPICS; '*' as k gives the wildcard over UAVs."""
         if topic not in UAV_TOPICS:
             raise ValueError(f"unknown UAV topic {topic!r}")
@@ -135,7 +136,7 @@ def agent_service(k: int) -> str:
     return f"agent-{_uav_part(k)}"
 
 
-def _uav_part(k: int | str) -> str:
+def _uav_part(k: int | Literal["*"]) -> str:
     if k == "*":
         return "*"
     if not isinstance(k, int) or isinstance(k, bool) or not 0 <= k < MAX_UAVS:

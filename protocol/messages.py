@@ -321,7 +321,8 @@ class WeightsHeader(Message, frozen=True, kw_only=True):
     """the learner's gradient-step count."""
     format: str
     nbytes: NonNegInt
-    sha256: Annotated[str, msgspec.Meta(pattern="^[0-9a-f]{64}$")]
+    crc32: Annotated[int, msgspec.Meta(ge=0, lt=2**32)]
+    """zlib.crc32 of the payload."""
 
 
 # ---------------------------------------------------------------------------------------------

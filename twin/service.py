@@ -18,7 +18,6 @@ from agents.pilot import PolicyName, needs_square
 from protocol.keys import agent_service
 from protocol.messages import (
     AgentAction,
-    AgentTelemetry,
     Collection,
     RunDone,
     RunMeta,
@@ -64,13 +63,12 @@ class Twin:
         self.scn, self.spec, self.opts, self.bus = scn, spec, opts, bus
         self.k = scn.fleet.count
         self.keys = bus.keys
-        self.mail = Mailbox(bus, {"uav/*/action": Route(AgentAction, "step"),
-                                  "uav/*/telemetry": Route(AgentTelemetry, "slot")}, self.k)
+        self.mail = Mailbox(bus, {"uav/*/action": Route(AgentAction, "step")}, self.k)
         self.static, self.state, self.streams = w.make_world(scn)
         self.live = np.ones(self.k, dtype=bool)
         self.slot_period_s = scn.slot_s / opts.speed
         self.skipped = 0
-        self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0, "telemetry_wait_s": 0.0}
+        self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0}
 
     def agents(self) -> list[str]:
         return [agent_service(i) for i in range(self.k)]
@@ -155,17 +153,14 @@ class Twin:
             self.state = w.move_uavs(self.static, self.state,
                                      waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area),
                                      self.streams)
+            # The world does not depend on the queues, so in lock-step the twin runs the whole step and
+            # the agents and cloud follow slot by slot; the only feedback, the actions, is awaited above.
             for _ in range(min(sps, self.spec.slots - slot)):
                 if self.opts.realtime:
                     self.mail.wait(lambda: False, max(0.0, t0 + (slot + 1) * self.slot_period_s - time.monotonic()))
                 tc = time.monotonic()
                 self.run_slot(step)
-                td = time.monotonic()
-                if not self.opts.realtime:
-                    self._wait_answers("uav/*/telemetry", slot)
-                self.timing["slots_s"] += td - tc
-                self.timing["telemetry_wait_s"] += time.monotonic() - td
-                self.mail.done_with("uav/*/telemetry", slot)
+                self.timing["slots_s"] += time.monotonic() - tc
                 slot += 1
             step += 1
             if step % 20 == 0:
@@ -190,7 +185,6 @@ def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> 
     twin = Twin(scn, spec, opts, bus)
     keys = bus.keys
     bus.subscribe(keys.uav("*", "action"))
-    bus.subscribe(keys.uav("*", "telemetry"))
     bus.watch_liveliness()
     meta = run_meta(scn, spec, opts)
     queryable = serve_meta(bus, meta)

@@ -1,3 +1,10 @@
 """uavmec: digital twin of a UAV mobile-edge IoT data-processing network."""
 
+import os as _os
+
+# One BLAS thread per process unless the user says otherwise: services run many processes on few
+# cores, and the acting network's matrix products must not depend on how BLAS splits them.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")
+
 __version__ = "0.1.0"

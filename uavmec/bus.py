@@ -19,12 +19,16 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple, TypeVar
 
 import zenoh
+import zenoh.shm
 
 from protocol.codec import ProtocolError, decode, encode
 from protocol.keys import Keys
 from protocol.messages import Message
 
 log = logging.getLogger("uavmec.bus")
+SHM_MIN_BYTES = 1 << 20
+"""payloads at least this large (weight blobs) use a shared-memory buffer."""
+SHM_POOL_BYTES = 64 << 20
 M = TypeVar("M", bound=Message)
 
 
@@ -55,6 +59,9 @@ class Endpoints:
             # so peers that all connect to one peer find each other and link directly.
             "scouting": {"multicast": {"enabled": False}, "delay": 0},
         }
+        if self.connect:  # a router or peer that is not up yet: keep trying instead of failing at open
+            conf["connect"].update({"timeout_ms": {"router": -1, "peer": -1, "client": -1},
+                                    "exit_on_failure": {"router": False, "peer": False, "client": False}})
         _merge(conf, self.extra)
         return zenoh.Config.from_json5(json.dumps(conf))
 
@@ -90,6 +97,7 @@ class Bus:
         self.dropped = 0
         self._logged: set[str] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._shm: Any = None
         self._subscribers: list[Any] = []
         self._tokens: list[Any] = []
         self._live: set[str] = set()
@@ -116,8 +124,9 @@ class Bus:
     def publisher(self, key: str) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
+            # express: no batching delay (lock-step is a chain of small messages, latency is everything)
             pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                                 reliability=zenoh.Reliability.RELIABLE)
+                                                 reliability=zenoh.Reliability.RELIABLE, express=True)
             self._publishers[key] = pub
         return pub
 
@@ -125,14 +134,37 @@ class Bus:
         self.publisher(key).put(encode(msg))
 
     def publish_bytes(self, key: str, payload: bytes) -> None:
-        self.publisher(key).put(payload)
+        """Publish raw bytes; large payloads go through a shared-memory buffer (zero-copy for
+        subscribers on this host, an ordinary transfer for the others)."""
+        pub = self.publisher(key)
+        if len(payload) >= SHM_MIN_BYTES:
+            buf = self._shm_buffer(len(payload))
+            if buf is not None:
+                buf[0:len(payload)] = payload
+                pub.put(buf)
+                return
+        pub.put(payload)
+
+    def _shm_buffer(self, n: int) -> Any:
+        if self._shm is None:
+            try:
+                self._shm = zenoh.shm.ShmProvider.default_backend(SHM_POOL_BYTES)
+            except Exception as err:  # no /dev/shm, or SHM disabled in this build
+                log.info("no shared memory for large payloads (%s): sending them over the link", err)
+                self._shm = False
+        if self._shm is False or n > SHM_POOL_BYTES // 2:
+            return None
+        try:  # reclaim buffers every subscriber has released; never block: fall back to a plain put
+            return self._shm.alloc(n, zenoh.shm.GarbageCollect(zenoh.shm.Defragment()))
+        except Exception:
+            return None
 
     # -- subscribe -------------------------------------------------------------------------------
     def subscribe(self, key: str) -> None:
         """Route samples of `key` (a key expression) into the inbox."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            item = Inbound(str(sample.key_expr), sample.payload.to_bytes())
+            item = Inbound(str(sample.key_expr), sample.payload.to_bytes())  # one copy, out of Zenoh's buffer
             try:
                 self.inbox.put_nowait(item)
             except queue.Full:

@@ -9,8 +9,13 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from uavmec.config import ConfigError, Scenario, load_scenario
 from uavmec.service import ServiceError, ServiceOptions
+
+if TYPE_CHECKING:
+    from uavmec.bus import Bus
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -69,7 +74,9 @@ def add_network_args(p: argparse.ArgumentParser, *, run_id_default: str | None =
     p.add_argument("--connect", action="append", default=[], metavar="LOCATOR",
                    help="Zenoh locator to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--listen", action="append", default=[], metavar="LOCATOR", help="Zenoh locator to listen on")
-    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode")
+    p.add_argument("--mode", choices=("auto", "peer", "client"), default="auto",
+                   help="Zenoh session mode; auto: peer when --listen is given, else client (routed by the "
+                        "router or peer it connects to)")
 
 
 def add_timing_args(p: argparse.ArgumentParser) -> None:
@@ -85,13 +92,14 @@ def service_options(args: argparse.Namespace) -> ServiceOptions:
 
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
-    return ServiceOptions(run_id=args.run_id, endpoints=Endpoints(mode=args.mode, listen=tuple(args.listen),
+    mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
+    return ServiceOptions(run_id=args.run_id, endpoints=Endpoints(mode=mode, listen=tuple(args.listen),
                                                                    connect=tuple(args.connect)),
                           realtime=args.realtime, speed=args.speed, join_timeout_s=args.join_timeout,
                           answer_timeout_s=args.answer_timeout)
 
 
-def _open_bus(args: argparse.Namespace, service: str):  # type: ignore[no-untyped-def]
+def _open_bus(args: argparse.Namespace, service: str) -> tuple[ServiceOptions, Bus]:
     from protocol.keys import Keys
     from uavmec.bus import Bus
 
@@ -99,14 +107,18 @@ def _open_bus(args: argparse.Namespace, service: str):  # type: ignore[no-untype
     return opts, Bus(Keys(opts.run_id), opts.endpoints, service)
 
 
-def _service_setup() -> None:
+def _service_setup(*, torch: bool = True) -> None:
+    """Logging, one torch thread (twin and cloud; agents never import torch), clean exit on SIGTERM."""
     import logging
     import signal
 
-    from agents.policy import configure_torch
+    level = os.environ.get("UAVMEC_LOG", "INFO").upper()  # e.g. UAVMEC_LOG=debug for message traces
+    logging.basicConfig(level=getattr(logging, level, logging.INFO),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if torch:
+        from cloud.network import configure_torch
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    configure_torch(1)
+        configure_torch(1)
 
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
@@ -142,7 +154,7 @@ def cmd_cloud(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.service import serve_agent
 
-    _service_setup()
+    _service_setup(torch=False)
     opts, bus = _open_bus(args, f"agent-{args.id}")
     with bus:
         serve_agent(args.id, opts, bus)
@@ -157,7 +169,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from agents.policy import configure_torch
+    from cloud.network import configure_torch
     from uavmec.launcher import UpOptions, up
     from uavmec.simulate import options_from_args
 
@@ -165,7 +177,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
     opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
-                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures)
+                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures,
+                     answer_timeout_s=args.answer_timeout)
     summary = up(scenario_from_args(args), opts)
     print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
           f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
@@ -195,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="join a Zenoh router (tcp/HOST:PORT) instead of the embedded loopback peers")
     upp.add_argument("--realtime", action="store_true", help="a slot every tau/speed of wall time, never waiting")
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
+    upp.add_argument("--answer-timeout", type=float, default=120.0,
+                     help="lock-step: seconds every service waits for an answer before going on without it")
     upp.set_defaults(func=cmd_up)
 
     tw = sub.add_parser("twin", help="the world service: sensors, channels, slot clock")

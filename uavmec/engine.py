@@ -21,9 +21,10 @@ from tqdm import tqdm
 
 from agents.edge import serve
 from agents.pilot import POLICIES, PolicyName, agent_streams, decide, needs_square, observation_of
-from agents.policy import Policy
+from agents.policy import ActingNet, Policy
 from cloud.learner import Learner
-from cloud.lyapunov import ALLOCATORS
+from cloud.lyapunov import ALLOCATORS, Allocation
+from cloud.network import acting_params
 from twin import world as w
 from twin.kinematics import waypoints
 from uavmec.books import Books
@@ -83,13 +84,13 @@ def make_learner(scn: Scenario, load_model: Path | None) -> Learner:
     return learner
 
 
-def allocator_for(scn: Scenario, name: str) -> Callable[[FloatArray, FloatArray], object]:
+def allocator_for(scn: Scenario, name: str) -> Callable[[FloatArray, FloatArray], Allocation]:
     """(Q, Gamma) -> Allocation with the scenario's parameters and w_k = 1/K."""
     fn = ALLOCATORS[name]
     k = scn.fleet.count
     weights = np.full(k, 1.0 / k)
 
-    def alloc(queue_bits: FloatArray, gain: FloatArray) -> object:
+    def alloc(queue_bits: FloatArray, gain: FloatArray) -> Allocation:
         return fn(queue_bits, gain, scn.lyapunov.V, weights=weights, compute=scn.compute, radio=scn.radio,
                   slot_s=scn.slot_s, control=scn.lyapunov)
 
@@ -127,7 +128,8 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
     ids = np.arange(k)
     dqn = opts.policy == "dqn"
     learner = make_learner(scn, opts.load_model) if dqn else None
-    net = Policy(scn.learning, sps, net=learner.online) if learner is not None else None
+    net = (Policy(scn.learning, sps, ActingNet(acting_params(learner.online), scn.learning.grid))
+           if learner is not None else None)
     learning = dqn and opts.learn
     alloc = allocator_for(scn, opts.alloc)
     weights = np.full(k, 1.0 / k)

@@ -47,6 +47,8 @@ class UpOptions:
     """more arguments per service ('twin', 'cloud', 'agent'), e.g. MAVLink or recording options."""
     record: Path | None = None
     timeout_s: float = 3600.0
+    answer_timeout_s: float = 120.0
+    """lock-step: how long each service waits for an answer before going on without it."""
 
 
 def uavmec_command() -> list[str]:
@@ -70,6 +72,7 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
     """The command line of every service (what a user would type)."""
     run_id = ["--run-id", opts.run_id]
     mode = ["--realtime", "--speed", str(opts.speed)] if opts.realtime else []
+    mode += ["--answer-timeout", str(opts.answer_timeout_s)]
     r = opts.run
     twin = ["twin", *run_id, "--config", str(scn_path), "--slots", str(r.slots), "--policy", r.policy,
             "--alloc", r.alloc, *mode, *endpoint_args[0]]
@@ -91,11 +94,23 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
 def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
     """This process's endpoints and the endpoint arguments of each of the n services."""
     if opts.connect:
-        args = [sum((["--connect", c] for c in opts.connect), []) for _ in range(n)]
+        connect = [arg for c in opts.connect for arg in ("--connect", c)]
+        args = [list(connect) for _ in range(n)]
         return Endpoints(mode="peer", connect=opts.connect), args
     hub = f"tcp/127.0.0.1:{free_port()}"
     return Endpoints(mode="peer", listen=(hub,)), [
         ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub] for _ in range(n)]
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: get SIGTERM when the launcher dies (Linux), so no service outlives it."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
@@ -155,9 +170,9 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         try:
             for name, argv in service_commands(opts, scn_path, k, endpoint_args).items():
-                f = open(out / "logs" / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop_children
+                f = open(out / "logs" / f"{name}.log", "wb")  # closed in stop_children
                 proc = subprocess.Popen([*cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env,
-                                        start_new_session=True)
+                                        start_new_session=True, preexec_fn=_die_with_parent)
                 children.append(Child(name, argv, proc, f))
             deadline = time.monotonic() + opts.timeout_s
             while not asm.complete():

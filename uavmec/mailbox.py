@@ -21,12 +21,12 @@ class Route(NamedTuple):
     """How to file one topic: its message type and the field that indexes it (None: latest only)."""
 
     cls: type[Message]
-    index: str | None
+    by: str | None
 
 
 class Weights(NamedTuple):
     header: WeightsHeader
-    payload: bytes
+    payload: bytes | memoryview
 
 
 class Mailbox:
@@ -74,16 +74,16 @@ class Mailbox:
         if uav >= self.uavs:
             self.bus.reject("unknown_uav", f"{item.key}: uav {uav} but the run has {self.uavs}")
             return
-        if route.index is None:
+        if route.by is None:
             self.latest[topic] = msg
         else:
-            idx = int(getattr(msg, route.index))
+            idx = int(getattr(msg, route.by))
             if idx < self.floor[topic]:
-                self.bus.reject("stale", f"{topic} {route.index} {idx} is already done")
+                self.bus.reject("stale", f"{topic} {route.by} {idx} is already done")
                 return
             slot = self.box[topic]
             if (idx, uav) in slot:
-                self.bus.reject("duplicate", f"{topic} {route.index} {idx} uav {uav} repeated")
+                self.bus.reject("duplicate", f"{topic} {route.by} {idx} uav {uav} repeated")
                 return
             slot[(idx, uav)] = msg
         if self.on_message is not None:

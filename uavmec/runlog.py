@@ -21,9 +21,12 @@ FloatArray = NDArray[np.float64]
 
 
 class _Alloc(Protocol):
-    f_hz: FloatArray
-    p_w: FloatArray
-    share: FloatArray
+    @property
+    def f_hz(self) -> FloatArray: ...
+    @property
+    def p_w(self) -> FloatArray: ...
+    @property
+    def share(self) -> FloatArray: ...
 
 
 @dataclass

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from agents.policy import configure_torch
+from cloud.network import configure_torch
 from twin.world import urgency_grid
 from uavmec.config import Scenario, save_scenario
 from uavmec.engine import RunOptions, RunResult, run

@@ -10,8 +10,8 @@ Importable from tests under tests/protocol as `factories` (pytest puts this fold
 
 from __future__ import annotations
 
-import hashlib
 import json
+import zlib
 from collections.abc import Callable
 from typing import Any
 
@@ -171,7 +171,7 @@ def policy_ready(**kw: Any) -> PolicyReady:
 def weights_header(**kw: Any) -> WeightsHeader:
     payload = weights_payload()
     fields: dict[str, Any] = dict(version=4096, format="torch-state-dict", nbytes=len(payload),
-                                  sha256=hashlib.sha256(payload).hexdigest())
+                                  crc32=zlib.crc32(payload))
     return WeightsHeader(**{**fields, **kw})
 
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import base64
 import copy
-import hashlib
 import json
+import zlib
 import struct
 from typing import Any
 
@@ -198,7 +198,7 @@ def test_list_items_of_wrong_type_are_schema(cls: type[Message]) -> None:
 @pytest.mark.parametrize(("cls", "field", "value"), [
     (RunMeta, "policy", "sarsa"), (RunMeta, "alloc", "LYAPUNOV"), (RunMeta, "mode", ""),
     (Allocation, "scheme", "lyapunov "), (AgentTelemetry, "alloc_source", "edge"),
-    (WeightsHeader, "sha256", "A" * 64), (WeightsHeader, "sha256", "a" * 63), (WeightsHeader, "sha256", "g" * 64),
+    (WeightsHeader, "crc32", "abcd"), (WeightsHeader, "crc32", 1.5), (WeightsHeader, "crc32", None),
     (SensorSquare, "phi_sum", "not base64!"), (Experience, "obs", "AAA"), (UrgencyMap, "phi", "===="),
     (Health, "rejected", {"schema": "1"}), (Health, "counters", {"slots": 1.5}),
     (AgentTelemetry, "rejected", {"range": None}),
@@ -484,7 +484,7 @@ def test_flipped_header_byte_never_escapes() -> None:
             header, out = decode_weights(bad)
         except ProtocolError:
             continue
-        assert out == payload and header.sha256 == hashlib.sha256(payload).hexdigest()
+        assert out == payload and header.crc32 == zlib.crc32(payload)
 
 
 def _blob_with_header(header: bytes, payload: bytes = b"") -> bytes:
@@ -498,14 +498,15 @@ def _blob_with_header(header: bytes, payload: bytes = b"") -> bytes:
     (b"UMW1" + struct.pack("<I", MAX_JSON_BYTES + 1) + b" " * (MAX_JSON_BYTES + 1), "malformed"),
     (_blob_with_header(b"not json"), "malformed"),
     (_blob_with_header(b"{}"), "schema"),
-    (_blob_with_header(b'{"version": 1, "format": "t", "nbytes": 0, "sha256": "' + b"A" * 64 + b'"}'), "schema"),
-    (_blob_with_header(b'{"version": -1, "format": "t", "nbytes": 0, "sha256": "' + b"a" * 64 + b'"}'), "range"),
+    (_blob_with_header(b'{"version": 1, "format": "t", "nbytes": 0, "crc32": "x"}'), "schema"),
+    (_blob_with_header(b'{"version": -1, "format": "t", "nbytes": 0, "crc32": 0}'), "range"),
+    (_blob_with_header(b'{"version": 1, "format": "t", "nbytes": 0, "crc32": 4294967296}'), "range"),
     (_blob_with_header(json.dumps({"schema_version": 2, "version": 1, "format": "t", "nbytes": 0,
-                                   "sha256": hashlib.sha256(b"").hexdigest()}).encode()), "version"),
+                                   "crc32": zlib.crc32(b"")}).encode()), "version"),
     (_blob_with_header(json.dumps({"version": 1, "format": "t", "nbytes": 3,
-                                   "sha256": hashlib.sha256(b"abcd").hexdigest()}).encode(), b"abcd"), "malformed"),
+                                   "crc32": zlib.crc32(b"abcd")}).encode(), b"abcd"), "malformed"),
     (_blob_with_header(json.dumps({"version": 1, "format": "t", "nbytes": 4,
-                                   "sha256": hashlib.sha256(b"abce").hexdigest()}).encode(), b"abcd"), "checksum"),
+                                   "crc32": zlib.crc32(b"abce")}).encode(), b"abcd"), "checksum"),
 ], ids=lambda v: v[:24].hex() if isinstance(v, bytes) else v)
 def test_bad_weight_blobs(blob: bytes, kind: str) -> None:
     assert reject_weights(blob).kind == kind

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
+import zlib
 from functools import cache
 from typing import Any
 
@@ -169,7 +169,7 @@ def test_weight_blob_round_trips_with_version_and_checksum(nbytes: int) -> None:
     assert header.version == 4096
     assert header.format == "torch-state-dict"
     assert header.nbytes == nbytes
-    assert header.sha256 == hashlib.sha256(payload).hexdigest()
+    assert header.crc32 == zlib.crc32(payload)
     assert header.schema_version == WeightsHeader.VERSION
     assert decode_weights(bytearray(blob)) == (header, payload)
     assert decode_weights(memoryview(blob)) == (header, payload)

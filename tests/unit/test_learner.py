@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from agents.policy import Policy
+from agents.policy import ActingNet, Policy
 from cloud.learner import (
     CheckpointError,
     Learner,
@@ -21,6 +21,7 @@ from cloud.learner import (
     td_loss,
     td_targets,
 )
+from cloud.network import QNetwork, acting_params
 from uavmec.config import Learning
 
 
@@ -340,12 +341,11 @@ def test_checkpoint_errors(tmp_path: Path) -> None:
 def test_weights_reach_a_policy() -> None:
     learner = filled_learner(small_cfg())
     learner.train_step()
-    policy = Policy(learner.cfg, 5, seed=42)
-    assert policy.load_weights_bytes(learner.weights_bytes()) == 1
+    policy = Policy(learner.cfg, 5, ActingNet(acting_params(QNetwork(42))))
+    policy.load_payload(learner.weights_payload(), learner.grad_steps)
     obs = np.random.default_rng(0).random((2, 84, 84), dtype=np.float32)
-    with torch.no_grad():
-        expect = learner.online.act_forward(torch.from_numpy(obs)[:, None]).numpy()
-    assert np.array_equal(policy.q_values(obs), expect)
+    expect = ActingNet(acting_params(learner.online))(obs[:, None])
+    assert policy.version == 1 and np.array_equal(policy.q_values(obs), expect)
 
 
 def test_learns_known_best_action() -> None:
@@ -358,7 +358,7 @@ def test_learns_known_best_action() -> None:
     mem.push(np.repeat(frame, 900), acts, (acts == 3).astype(float), np.repeat(frame, 900))
     assert mem.frames_stored == 1  # 900 samples over one stored frame
     obs = np.full((1, 84, 84), 0.5, dtype=np.float32)
-    policy = Policy(cfg, 5, net=learner.online)
+    policy = Policy(cfg, 5, ActingNet(acting_params(learner.online)))
     before = policy.q_values(obs)[0]
     for n in range(1, 151):
         learner.train_step(alpha_step=n)

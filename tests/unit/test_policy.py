@@ -1,8 +1,7 @@
-"""agents.policy: the Mnih Q-network, the exploration schedule, epsilon-greedy, weight blobs (SPEC §1.9)."""
+"""The Mnih Q-network (torch for training, numpy for acting), exploration, epsilon-greedy, weights (SPEC §1.9)."""
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 
 import numpy as np
@@ -10,17 +9,14 @@ import pytest
 import torch
 from torch import nn
 
-from agents.policy import (
-    N_ACTIONS,
-    Policy,
-    QNetwork,
-    decode_weights,
-    encode_weights,
-    epsilon,
-    parameter_count,
-    select_actions,
-)
+from agents.policy import N_ACTIONS, RAW_FORMAT, ActingNet, Policy, epsilon, param_shapes, select_actions
+from cloud.network import QNetwork, acting_params, parameter_count, weights_payload
 from uavmec.config import Learning
+
+
+def _policy(seed: int, cfg: Learning | None = None) -> Policy:
+    cfg = cfg or Learning()
+    return Policy(cfg, 5, ActingNet(acting_params(QNetwork(seed, grid=cfg.grid)), cfg.grid))
 
 
 @pytest.fixture(autouse=True)
@@ -134,19 +130,30 @@ def test_select_actions_fixed_stream_consumption() -> None:
 
 @pytest.mark.parametrize("k", [1, 2, 3, 9, 17, 32])
 def test_batched_inference_is_bitwise_equal_to_single_calls(k: int) -> None:
-    policy = Policy(Learning(), 5, seed=1)
+    net = QNetwork(1)
+    policy = Policy(Learning(), 5, ActingNet(acting_params(net)))
     obs = np.random.default_rng(k).standard_normal((k, 84, 84)).astype(np.float32)
     q_single = np.concatenate([policy.q_values(obs[i:i + 1]) for i in range(k)])
     assert np.array_equal(policy.q_values(obs), q_single)
-    # The acting pass is the same function as the training pass, to float32 rounding.
+    # The numpy acting pass is the torch training pass's function, to float32 rounding.
     with torch.no_grad():
-        q_train = policy.net(torch.from_numpy(obs[:, None])).numpy()
+        q_train = net(torch.from_numpy(obs[:, None])).numpy()
     assert np.allclose(q_single, q_train, rtol=0, atol=1e-5)
+
+
+def test_acting_net_follows_the_live_parameters() -> None:
+    net = QNetwork(1)
+    acting = ActingNet(acting_params(net))
+    obs = np.ones((1, 1, 84, 84), dtype=np.float32)
+    before = acting(obs)
+    with torch.no_grad():
+        net.fc2.bias += 1.0  # an optimiser step changes the parameters in place
+    assert np.allclose(acting(obs), before + 1.0, atol=1e-6)
 
 
 def test_policy_act() -> None:
     cfg = Learning()
-    policy = Policy(cfg, 5, seed=1)
+    policy = _policy(1, cfg)
     obs = np.random.default_rng(3).standard_normal((9, 84, 84)).astype(np.float32)
     q = policy.q_values(obs)
     # act at a late step (eps ~ 0.0065 at t_p = 59) with a stream whose draws all exceed eps: greedy.
@@ -161,23 +168,25 @@ def test_policy_act() -> None:
         policy.q_values(np.zeros((2, 80, 80), dtype=np.float32))
 
 
-def test_weights_bytes_round_trip() -> None:
+def test_weight_payload_round_trip() -> None:
     cfg = Learning()
-    src = Policy(cfg, 5, seed=1, version=17)
-    blob = src.weights_bytes()
-    dst = Policy.from_weights_bytes(blob, cfg, 5)
+    src = QNetwork(1)
+    payload = weights_payload(src)
+    assert len(payload) == 4 * 1_682_601 and RAW_FORMAT.startswith("uavmec.qnet")
+    dst = _policy(2)
+    dst.load_payload(payload, 17)
     assert dst.version == 17
-    for a, b in zip(src.net.parameters(), dst.net.parameters(), strict=True):
-        assert torch.equal(a, b)
-    other = Policy(cfg, 5, seed=2)
-    assert other.load_weights_bytes(encode_weights(src.state_dict(), 42)) == 42
-    assert other.version == 42
-    obs = np.ones((3, 84, 84), dtype=np.float32)
-    assert np.array_equal(other.q_values(obs), src.q_values(obs))
-    assert decode_weights(blob).version == 17
+    obs = np.random.default_rng(0).standard_normal((3, 84, 84)).astype(np.float32)
+    assert np.array_equal(dst.q_values(obs), Policy(cfg, 5, ActingNet(acting_params(src))).q_values(obs))
+    assert ActingNet.from_payload(payload).payload() == payload
+    # Wrong size, non-finite values, or another architecture: refused, the policy unchanged.
+    q = dst.q_values(obs)
+    bad = np.frombuffer(payload, dtype="<f4").copy()
+    bad[10] = np.nan
+    for broken in (payload[:-4], bad.tobytes()):
+        with pytest.raises(ValueError):
+            dst.load_payload(broken, 18)
+    assert dst.version == 17 and np.array_equal(dst.q_values(obs), q)
     with pytest.raises(ValueError):
-        decode_weights(b"not a blob")
-    # A mismatched network shape is refused.
-    small = Policy(dataclasses.replace(cfg, grid=64), 5)
-    with pytest.raises(RuntimeError):
-        small.load_weights_bytes(blob)
+        ActingNet.from_payload(payload, grid=64)
+    assert sum(int(np.prod(v)) for v in param_shapes(84).values()) == 1_682_601
