@@ -55,9 +55,13 @@ class Cloud:
         self.losses: list[float] = []
         self.trainer: threading.Thread | None = None
         self.next_learn_step = 1
-        self.mail.on_message = lambda topic, msg: self.start_training() if topic == "uav/*/experience" else None
+        self.mail.on_message = self._on_message
         self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
                        "alloc_s": 0.0}
+
+    def _on_message(self, topic: str, msg: object) -> None:
+        if topic == "uav/*/experience":
+            self.start_training()
 
     def live_ids(self) -> list[int]:
         alive = self.bus.live()
