@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from agents.edge import serve
+from agents.edge import QueueStep, serve
 from agents.pilot import POLICIES, PolicyName, agent_streams, decide, needs_square, observation_of
 from agents.policy import ActingNet, Policy
 from cloud.learner import Learner
@@ -119,6 +119,44 @@ def learn_step(learner: Learner, tr: Transition, next_obs: NDArray[np.float32],
     return ids, None if stats is None else stats.loss
 
 
+class Flown(NamedTuple):
+    """What a path step's slots leave."""
+
+    state: w.WorldState
+    queue_bits: NDArray[np.int64]
+    collected_bits: NDArray[np.int64]
+    """(K,) bits collected over the step (the DQN reward before scaling)."""
+    processed_bits: int
+    offloaded_bits: int
+
+
+SlotHook = Callable[[int, w.SlotOutcome, QueueStep, Allocation, FloatArray], None]
+
+
+def fly_step(scn: Scenario, static: w.WorldStatic, state: w.WorldState, streams: w.WorldStreams,
+             queue: NDArray[np.int64], actions: NDArray[np.int64], first_slot: int, n: int,
+             alloc: Callable[[FloatArray, FloatArray], Allocation], on_slot: SlotHook | None = None) -> Flown:
+    """SPEC §1.9 steps 3-5: move the UAVs to their actions' waypoints, then run the step's n system
+    slots (arrivals, collection, per-slot allocation, queues). `on_slot(t, outcome, served, alloc,
+    uav_xy)` sees each slot."""
+    state = w.move_uavs(static, state, waypoints(state.uav_xy, actions, scn.fleet.step_m, scn.area), streams)
+    collected = np.zeros(len(queue), dtype=np.int64)
+    processed = offloaded = 0
+    for t in range(first_slot, first_slot + n):
+        out = w.run_slot(static, state, streams)
+        state = out.state
+        a = alloc(queue.astype(np.float64), out.gain)
+        served = serve(queue, out.collected_bits, a.f_hz, a.p_w, a.share, out.gain, scn.compute, scn.radio,
+                       scn.slot_s)
+        queue = served.queue_bits
+        processed += int(served.processed_bits.sum())
+        offloaded += int(served.offloaded_bits.sum())
+        collected += out.collected_bits
+        if on_slot is not None:
+            on_slot(t, out, served, a, state.uav_xy)
+    return Flown(state, queue, collected, processed, offloaded)
+
+
 def run(scn: Scenario, opts: RunOptions) -> RunResult:
     """Run `opts.slots` system slots of the scenario in this process."""
     t0 = time.perf_counter()
@@ -149,23 +187,18 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
             losses += [] if loss is None else [loss]
         choice = decide(opts.policy, step, square, obs, state.uav_xy, ids, scn, agents, net,
                         explore_on=opts.learn)
-        state = w.move_uavs(static, state, waypoints(state.uav_xy, choice.actions, scn.fleet.step_m, scn.area),
-                            streams)
-        collected = np.zeros(k, dtype=np.int64)
         n = min(sps, opts.slots - slot)
-        for _ in range(n):
-            out = w.run_slot(static, state, streams)
-            state = out.state
-            a = alloc(queue.astype(np.float64), out.gain)
-            served = serve(queue, out.collected_bits, a.f_hz, a.p_w, a.share, out.gain, scn.compute,
-                           scn.radio, scn.slot_s)
-            queue = served.queue_bits
-            processed += int(served.processed_bits.sum())
-            offloaded += int(served.offloaded_bits.sum())
-            collected += out.collected_bits
-            log.record(slot, out.urgency, state.uav_xy, choice.actions, queue, served.power_w, weights,
+
+        def on_slot(t: int, out: w.SlotOutcome, served: QueueStep, a: Allocation, xy: FloatArray,
+                    actions: NDArray[np.int64] = choice.actions) -> None:
+            log.record(t, out.urgency, xy, actions, served.queue_bits, served.power_w, weights,
                        out.collected_bits, out.gain, a)
-            slot += 1
+
+        flown = fly_step(scn, static, state, streams, queue, choice.actions, slot, n, alloc, on_slot)
+        state, queue, collected = flown.state, flown.queue_bits, flown.collected_bits
+        processed += flown.processed_bits
+        offloaded += flown.offloaded_bits
+        slot += n
         bar.update(n)
         if learning and choice.observation is not None:
             pending = Transition(choice.observation, obs_ids, choice.actions,
