@@ -24,7 +24,7 @@ from uavmec.engine import allocator_for, fly_step
 ACTIONS = 9
 
 
-class UavMecParallelEnv(ParallelEnv):  # type: ignore[misc]
+class UavMecParallelEnv(ParallelEnv):
     """K UAV agents `uav_0 .. uav_{K-1}` over one scenario; truncated after `max_slots` system slots."""
 
     metadata: ClassVar[dict[str, Any]] = {"name": "uavmec_v0", "render_modes": []}
