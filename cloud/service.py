@@ -203,6 +203,8 @@ class Cloud:
             self.learn(-(-self.meta.slots // sps))  # the last step's transition, as the engine does
         if self.save_model is not None and self.learner is not None:
             self.learner.save(self.save_model)
+        publish_health(self.bus, {"slot": self.meta.slots,
+                                  "grad_steps": self.learner.grad_steps if self.learner else 0})
         log.info("cloud timing: %s", {k: round(v, 2) for k, v in self.timing.items()})
 
 

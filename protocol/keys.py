@@ -97,6 +97,10 @@ class Keys:
     def health(self, service: str) -> str:
         return f"{self.root}/health/{_service(service)}"
 
+    @property
+    def health_all(self) -> str:
+        return f"{self.root}/health/*"
+
     def alive(self, service: str) -> str:
         return f"{self.root}/alive/{_service(service)}"
 

@@ -17,13 +17,14 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import IO, Any
 
 from tqdm import tqdm
 
-from protocol.messages import AgentTelemetry, RunDone, UrgencyMap, WorldSlot
+from protocol.keys import agent_service
+from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
 from uavmec.bus import Bus, Endpoints, free_port
 from uavmec.config import Scenario, save_scenario
 from uavmec.engine import RunOptions
@@ -49,6 +50,14 @@ class UpOptions:
     timeout_s: float = 3600.0
     answer_timeout_s: float = 120.0
     """lock-step: how long each service waits for an answer before going on without it."""
+    mavlink: bool = True
+    """agents fly through the twin's simulated flight controllers over MAVLink (UDP on loopback)."""
+    gcs: str | None = None
+    """udpout:HOST:PORT of a ground station that gets every vehicle's MAVLink."""
+    mavlink_key: Path | None = None
+    """MAVLink 2 signing key file for the twin and every agent."""
+    agent_args: tuple[tuple[str, ...], ...] = ()
+    """more arguments for agent i alone (agent_args[i]), e.g. its flight controller's address."""
 
 
 def uavmec_command() -> list[str]:
@@ -83,12 +92,38 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
         cloud += ["--load-model", str(r.load_model)]
     if r.save_model is not None:
         cloud += ["--save-model", str(r.save_model)]
+    if opts.record is not None:  # the run starts once the recorder hears everything
+        twin += ["--wait-for", "recorder"]
     cmds = {"twin": twin + list(opts.extra_args.get("twin", ())),
             "cloud": cloud + list(opts.extra_args.get("cloud", ()))}
     for i in range(k):
         cmds[f"agent-{i}"] = ["agent", "--id", str(i), *run_id, *mode, *endpoint_args[2 + i],
-                              *opts.extra_args.get("agent", ())]
+                              *opts.extra_args.get("agent", ()),
+                              *(opts.agent_args[i] if i < len(opts.agent_args) else ())]
+    if opts.record is not None:
+        cmds["recorder"] = ["record", "--out", str(opts.record), *run_id, "--quiet", *endpoint_args[2 + k]]
     return cmds
+
+
+def with_mavlink(opts: UpOptions, k: int) -> UpOptions:
+    """Add the MAVLink arguments: a free loopback UDP port per vehicle for the twin (`--mavlink`), each
+    agent's `--fc` pointing at its vehicle, `--gcs` for the twin, `--mavlink-key` for all."""
+    if not opts.mavlink and opts.gcs is None:
+        return opts
+    from twin.mavlink_endpoint import free_udp_ports
+
+    key = ("--mavlink-key", str(opts.mavlink_key)) if opts.mavlink_key is not None else ()
+    ports = free_udp_ports(k)
+    twin = ["--mavlink", "udp:127.0.0.1:" + ",".join(str(p) for p in ports), *key]
+    if opts.gcs is not None:
+        twin += ["--gcs", opts.gcs]
+    agents = tuple(("--fc", f"udpout:127.0.0.1:{p}", *key) for p in ports) if opts.mavlink else ()
+    extra = {**opts.extra_args, "twin": (*opts.extra_args.get("twin", ()), *twin)}
+    return replace(opts, extra_args=extra, agent_args=agents or opts.agent_args)
+
+
+def service_names(k: int) -> list[str]:
+    return ["twin", "cloud", *(agent_service(i) for i in range(k))]
 
 
 def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
@@ -139,7 +174,8 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     scn_path = out / "scenario.toml"
     save_scenario(scn, scn_path)
     k = scn.fleet.count
-    mine, endpoint_args = _endpoints(opts, k + 2)
+    opts = with_mavlink(opts, k)
+    mine, endpoint_args = _endpoints(opts, k + 2 + (opts.record is not None))
     from protocol.keys import Keys
 
     keys = Keys(opts.run_id)
@@ -147,24 +183,19 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     children: list[Child] = []
     with Bus(keys, mine, "launcher") as bus:
         mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "uav/*/telemetry": Route(AgentTelemetry, "slot"),
-                             "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None)}, k)
+                             "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None),
+                             **{f"health/{s}": Route(Health, None) for s in service_names(k)}}, k)
         asm = RunAssembler(opts.run.slots, k)
         bar = tqdm(total=opts.run.slots, disable=not opts.run.progress, unit="slot", desc=f"up {opts.run.policy}")
 
         def on_message(topic: str, msg: Any) -> None:
+            asm.on_message(topic, msg)
             if topic == "twin/slot":
-                asm.on_world(msg)
                 bar.update(max(0, msg.slot + 1 - bar.n))
-            elif topic == "uav/*/telemetry":
-                asm.on_telemetry(msg)
-            elif topic == "twin/done":
-                asm.on_done(msg)
-            elif topic == "twin/map":
-                asm.on_map(msg)
             mail.box[topic].clear()  # the assembler keeps what it needs
 
         mail.on_message = on_message
-        for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.done, keys.urgency_map):
+        for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.done, keys.urgency_map, keys.health_all):
             bus.subscribe(key)
         cmd = uavmec_command()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -197,6 +228,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             "alpha_balance": scn.learning.alpha_balance, "learn": opts.run.learn and opts.run.policy == "dqn",
             "runtime": "distributed", "mode": "realtime" if opts.realtime else "lockstep", "run_id": opts.run_id}
     summary = summarize(lg, books, meta, wall)
+    summary["rejected_inputs"] = asm.rejected_inputs()
     grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
     import numpy as np
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from protocol.messages import AgentTelemetry, RunDone, UrgencyMap, WorldSlot
+from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
 from uavmec.books import Books
 from uavmec.runlog import RunLog
 
@@ -29,7 +29,25 @@ class RunAssembler:
         self.offloaded = np.zeros(uavs, dtype=np.int64)
         self.done: RunDone | None = None
         self.urgency_map: UrgencyMap | None = None
+        self.health: dict[str, Health] = {}
         self.last_slot = -1
+
+    def on_message(self, topic: str, m: Any) -> None:
+        """File one message by its topic (others are ignored)."""
+        if topic == "twin/slot":
+            self.on_world(m)
+        elif topic == "uav/*/telemetry":
+            self.on_telemetry(m)
+        elif topic == "twin/done":
+            self.on_done(m)
+        elif topic == "twin/map":
+            self.on_map(m)
+        elif isinstance(m, Health):
+            self.health[m.service] = m
+
+    def rejected_inputs(self) -> dict[str, dict[str, int]]:
+        """What each service refused (malformed, out of range, spoofed...), from its last Health report."""
+        return {name: dict(h.rejected) for name, h in sorted(self.health.items()) if h.rejected}
 
     def on_world(self, m: WorldSlot) -> None:
         t = m.slot
