@@ -138,11 +138,19 @@ class Twin:
                 cloud_distance_m=float(dist[i])))
         return out.urgency
 
+    def publish_map(self, slot: int) -> None:
+        """The urgency map after `slot` slots (periodically for viewers, and the final one)."""
+        grid = w.urgency_grid(self.static, self.state, MAP_CELL_M)
+        self.bus.publish(self.keys.urgency_map, UrgencyMap(slot=slot, cell_m=MAP_CELL_M, nx=grid.shape[0],
+                                                           ny=grid.shape[1], phi=pack_array(grid, "<f4")))
+
     def run(self, progress: bool = False) -> RunDone:
         sps = self.scn.fleet.slots_per_step
         t0 = time.monotonic()
         slot = step = 0
         while slot < self.spec.slots:
+            if self.opts.map_every and step % self.opts.map_every == 0:
+                self.publish_map(slot)
             self.refresh_live()
             ta = time.monotonic()
             self.publish_squares(step)
@@ -168,9 +176,7 @@ class Twin:
         # The agents' last observation (their final experience for the learner), then the books.
         self.publish_squares(step)
         self.state = w.flush(self.static, self.state, self.streams)
-        grid = w.urgency_grid(self.static, self.state, MAP_CELL_M)
-        self.bus.publish(self.keys.urgency_map, UrgencyMap(slot=slot, cell_m=MAP_CELL_M, nx=grid.shape[0],
-                                                           ny=grid.shape[1], phi=pack_array(grid, "<f4")))
+        self.publish_map(slot)
         done = RunDone(slots=slot, generated_bits=self.state.generated_bits,
                        sensor_buffer_bits=w.sensor_buffer_bits(self.state), urgency=float(
                            self.state.sensors.staleness.mean()))
@@ -189,7 +195,7 @@ def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> 
     meta = run_meta(scn, spec, opts)
     queryable = serve_meta(bus, meta)
     bus.announce()
-    need = ["cloud", *twin.agents()]
+    need = ["cloud", *twin.agents(), *opts.wait_for]
     missing = bus.wait_live(need, opts.join_timeout_s)
     if missing and not opts.realtime:
         raise ServiceError(f"lock-step run {opts.run_id!r} cannot start: {sorted(missing)} never appeared "

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,7 +16,7 @@ from uavmec.config import ConfigError, Scenario, load_scenario
 from uavmec.service import ServiceError, ServiceOptions
 
 if TYPE_CHECKING:
-    from uavmec.bus import Bus
+    from uavmec.bus import Bus, Endpoints
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -96,7 +97,8 @@ def service_options(args: argparse.Namespace) -> ServiceOptions:
     return ServiceOptions(run_id=args.run_id, endpoints=Endpoints(mode=mode, listen=tuple(args.listen),
                                                                    connect=tuple(args.connect)),
                           realtime=args.realtime, speed=args.speed, join_timeout_s=args.join_timeout,
-                          answer_timeout_s=args.answer_timeout)
+                          answer_timeout_s=args.answer_timeout, wait_for=tuple(getattr(args, "wait_for", ())),
+                          map_every=getattr(args, "map_every", 4))
 
 
 def _open_bus(args: argparse.Namespace, service: str) -> tuple[ServiceOptions, Bus]:
@@ -177,11 +179,66 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
     opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
-                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures,
+                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
                      answer_timeout_s=args.answer_timeout)
     summary = up(scenario_from_args(args), opts)
     print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
           f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
+          f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
+    return 0
+
+
+def _endpoints_of(args: argparse.Namespace) -> Endpoints:
+    from uavmec.bus import Endpoints
+
+    mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
+    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect))
+
+
+def _stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM (the recorder and replay finish their work cleanly)."""
+    import signal
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from protocol.keys import Keys
+    from uavmec.recorder import RecordOptions, parse_size, record
+
+    _service_setup(torch=False)
+    opts = RecordOptions(out=args.out, split_size=parse_size(args.split_size) if args.split_size else None,
+                         chunk_size=parse_size(args.chunk_size), flush_interval_s=args.flush_interval,
+                         weights_every=args.weights_every, foxglove=not args.no_foxglove, linger_s=args.linger)
+    if not args.quiet:
+        print(f"recording uavmec/{args.run_id}/** to {args.out}", flush=True)
+    stats = record(Keys(args.run_id), _endpoints_of(args), opts, _stop_on_signals())
+    print(f"recorded {sum(stats.messages.values())} messages on {len(stats.messages)} topics, "
+          f"{stats.bytes / 1e6:.2f} MB in {len(stats.paths)} file(s) -> {', '.join(map(str, stats.paths))}"
+          + (f"; rejected {dict(stats.rejected)}" if stats.rejected else "")
+          + (f"; dropped {stats.dropped}" if stats.dropped else ""), flush=True)
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from uavmec.replay import ReplayOptions, replay
+
+    _service_setup(torch=False)
+    opts = ReplayOptions(speed=args.speed, run_id=args.run_id, wait_for=tuple(args.wait_for),
+                         join_timeout_s=args.join_timeout)
+    stats = replay(args.recording, _endpoints_of(args), opts, _stop_on_signals())
+    print(f"replayed {stats.messages} messages ({stats.recorded_s:.1f} s recorded) in {stats.wall_s:.1f} s")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from uavmec.report import report
+
+    summary = report(args.recording, args.out, pictures=not args.no_pictures)
+    print(f"{summary['slots']} slots of run {summary['run_id']}: mean urgency {summary['mean_urgency']:.2f}, "
           f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
     return 0
 
@@ -210,12 +267,18 @@ def build_parser() -> argparse.ArgumentParser:
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
     upp.add_argument("--answer-timeout", type=float, default=120.0,
                      help="lock-step: seconds every service waits for an answer before going on without it")
+    upp.add_argument("--record", type=Path, metavar="FILE",
+                     help="record the run to this MCAP file (a `uavmec record` child; the run waits for it)")
     upp.set_defaults(func=cmd_up)
 
     tw = sub.add_parser("twin", help="the world service: sensors, channels, slot clock")
     add_scenario_args(tw)
     add_network_args(tw)
     add_timing_args(tw)
+    tw.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
+                    help="also wait for this service's liveliness before the run starts, e.g. recorder (repeatable)")
+    tw.add_argument("--map-every", type=int, default=4, metavar="STEPS",
+                    help="publish the urgency map every STEPS path steps for viewers (0: only at the end)")
     tw.set_defaults(func=cmd_twin)
 
     cl = sub.add_parser("cloud", help="the allocator and central learner service")
@@ -236,6 +299,37 @@ def build_parser() -> argparse.ArgumentParser:
                     help="locator to listen on (default tcp/0.0.0.0:7447)")
     ro.add_argument("--config-json", type=Path, help="extra Zenoh configuration (JSON5) merged in")
     ro.set_defaults(func=cmd_router)
+
+    rec = sub.add_parser("record", help="record a run's whole key space to MCAP (with Foxglove views)")
+    add_network_args(rec)
+    rec.add_argument("--out", type=Path, required=True, help="MCAP file to write")
+    rec.add_argument("--split-size", metavar="SIZE",
+                     help="roll to a new file after SIZE bytes (e.g. 256M): OUT-000.mcap, OUT-001.mcap, ...")
+    rec.add_argument("--chunk-size", default="256K", metavar="SIZE", help="uncompressed chunk size (default 256K)")
+    rec.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
+                     help="write the open chunk at least every S seconds (a killed recorder loses at most that)")
+    rec.add_argument("--weights-every", type=int, default=10, metavar="N",
+                     help="record every Nth weight broadcast, always the first and last (1: all, 0: none)")
+    rec.add_argument("--no-foxglove", action="store_true", help="no derived Foxglove channels")
+    rec.add_argument("--linger", type=float, default=10.0, metavar="S",
+                     help="after the run's end, stop once every service left or after S seconds")
+    rec.add_argument("--quiet", action="store_true", help="no start line")
+    rec.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", help="publish a recording over Zenoh again")
+    rp.add_argument("recording", type=Path, nargs="+", help="MCAP file(s) (a split recording: its base name)")
+    add_network_args(rp, run_id_default=None)
+    rp.add_argument("--speed", type=float, default=1.0, help="recorded seconds per wall second (inf: no pacing)")
+    rp.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
+                    help="start once this service is alive on the run, e.g. recorder (repeatable)")
+    rp.add_argument("--join-timeout", type=float, default=120.0, help="seconds to wait for --wait-for services")
+    rp.set_defaults(func=cmd_replay)
+
+    rpt = sub.add_parser("report", help="summary.json, timeseries.csv and pictures from a recording alone")
+    rpt.add_argument("recording", type=Path, nargs="+", help="MCAP file(s) (a split recording: its base name)")
+    rpt.add_argument("--out", type=Path, required=True, help="output directory")
+    rpt.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
+    rpt.set_defaults(func=cmd_report)
 
     sc = sub.add_parser("schema", help="message schemas")
     scs = sc.add_subparsers(dest="schema_cmd", required=True)

@@ -30,6 +30,10 @@ class ServiceOptions:
     """how long to wait for the run's other services to appear."""
     answer_timeout_s: float = 120.0
     """lock-step: how long a live participant may take to answer before it is skipped for that slot."""
+    wait_for: tuple[str, ...] = ()
+    """twin: more services whose liveliness tokens the run waits for before it starts (e.g. `recorder`)."""
+    map_every: int = 4
+    """twin: publish the urgency map every this many path steps (0: only at the end); viewers, recordings."""
 
 
 class ServiceError(RuntimeError):

@@ -1,0 +1,535 @@
+"""`uavmec record`: everything a run publishes, into MCAP files that Foxglove and `uavmec report` read.
+
+The recorder subscribes to `uavmec/<run>/**` and writes:
+
+* one MCAP channel per key (topic = the Zenoh key, e.g. `uavmec/r1/uav/0/telemetry`), message
+  encoding `json` with the message's JSON Schema from `protocol/` (schema name `uavmec.<Message>`);
+  the weight blobs on `.../cloud/weights`, a binary channel (encoding `application/octet-stream`,
+  no schema; the blob layout is `protocol.codec.encode_weights`);
+* the Foxglove views derived from the clock and the urgency map (`uavmec.foxglove`);
+* MCAP metadata `uavmec.run` (run id, seed, version, ...) and `uavmec.scenario` (the scenario TOML)
+  from the run's RunMeta, `uavmec.recorder` (who wrote the file) and, on a clean stop,
+  `uavmec.recording` (counts of what was written, rejected and dropped).
+
+Times: log time = wall clock when the sample arrived (ns since the epoch); publish time = simulated
+time of the message (`sim_time_ns`). Chunks are zstd-compressed, at most `chunk_size` bytes and at
+most `flush_interval_s` old, and each finished chunk goes to the OS at once: a recorder killed at
+any moment leaves a file readable (`uavmec.recording`) up to its last chunk. `split_size` rolls to a
+new file (`run-000.mcap`, `run-001.mcap`, ...), each self-contained (schemas, channels, metadata).
+
+A sample that does not decode as its key's message is never written to that key's channel (every
+message there validates against its schema): it is counted by kind and the first of each kind logged.
+The Zenoh callback only timestamps and copies the sample into a bounded queue (DESIGN.md §4.6).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any, NamedTuple
+
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from protocol.codec import ProtocolError, decode, decode_weights
+from protocol.keys import Keys
+from protocol.messages import (
+    AgentAction,
+    AgentTelemetry,
+    Allocation,
+    Collection,
+    Experience,
+    Health,
+    Message,
+    PolicyReady,
+    RunDone,
+    RunMeta,
+    SensorSquare,
+    UavPose,
+    UrgencyMap,
+    WorldSlot,
+)
+from protocol.schema import schema_json
+from uavmec import __version__, foxglove
+from uavmec.bus import Bus, Endpoints
+
+log = logging.getLogger("uavmec.record")
+
+TOPIC_TYPES: dict[str, type[Message]] = {
+    "meta": RunMeta, "twin/slot": WorldSlot, "twin/map": UrgencyMap, "twin/done": RunDone,
+    "uav/*/collect": Collection, "uav/*/square": SensorSquare, "uav/*/pose": UavPose, "uav/*/action": AgentAction,
+    "uav/*/telemetry": AgentTelemetry, "uav/*/experience": Experience, "cloud/alloc": Allocation,
+    "cloud/policy": PolicyReady,
+}
+"""The message type of every JSON topic of a run (`Keys.topic_of`); health/<service> carries Health."""
+WEIGHTS_TOPIC = "cloud/weights"
+BINARY_ENCODING = "application/octet-stream"
+SCHEMA_PREFIX = "uavmec."
+RECORDER = "recorder"
+"""the recorder's service name (its liveliness token `alive/recorder`, what `twin --wait-for` names)."""
+
+
+def message_type(topic: str) -> type[Message] | None:
+    """The message type a run topic carries, None for the weights and for unknown topics."""
+    if topic.startswith("health/"):
+        return Health
+    return TOPIC_TYPES.get(topic)
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    out: Path
+    """the MCAP file (with split_size: the stem of run-000.mcap, run-001.mcap, ...)."""
+    split_size: int | None = None
+    """roll to a new file once this many bytes are written (None: one file)."""
+    chunk_size: int = 256 * 1024
+    """uncompressed bytes per chunk (a kill loses at most one chunk)."""
+    flush_interval_s: float = 1.0
+    """a chunk is closed and written at least this often while messages arrive."""
+    weights_every: int = 10
+    """record every Nth weight broadcast (and always the first and the last); 1: all, 0: none."""
+    foxglove: bool = True
+    """write the Foxglove views (LocationFix, SceneUpdate, Grid)."""
+    linger_s: float = 10.0
+    """after the run's RunDone: stop when every service has left, or after this long at the latest."""
+    max_queue: int = 100_000
+    service: str = RECORDER
+
+
+def split_path(out: Path, index: int) -> Path:
+    """The index-th file of a split recording: run.mcap -> run-000.mcap, run-001.mcap, ..."""
+    return out.with_name(f"{out.stem}-{index:03d}{out.suffix or '.mcap'}")
+
+
+class SimClock:
+    """Simulated time of each message (the MCAP publish time), from the run's slot length."""
+
+    def __init__(self, slot_s: float = 0.5, slots_per_step: int = 5) -> None:
+        self.slot_s = slot_s
+        self.slots_per_step = slots_per_step
+        self.now_ns = 0
+        """the latest slot clock seen (the time of messages that name no slot or step)."""
+
+    def set_scenario(self, slot_s: float, slots_per_step: int) -> None:
+        self.slot_s, self.slots_per_step = slot_s, slots_per_step
+
+    def _ns(self, seconds: float) -> int:
+        return round(seconds * 1e9)
+
+    def time_ns(self, msg: Message | None) -> int:
+        """WorldSlot: its sim_time_s (end of the slot); slot t: end of slot t; path step s: its start;
+        UrgencyMap / RunDone after n slots: n tau; anything else: the latest clock."""
+        if isinstance(msg, WorldSlot):
+            t = self._ns(msg.sim_time_s)
+            self.now_ns = max(self.now_ns, t)
+            return t
+        if isinstance(msg, UrgencyMap):
+            return self._ns(msg.slot * self.slot_s)
+        if isinstance(msg, RunDone):
+            return self._ns(msg.slots * self.slot_s)
+        slot = getattr(msg, "slot", None)
+        if isinstance(slot, int):
+            return self._ns((slot + 1) * self.slot_s)
+        step = getattr(msg, "step", None)
+        if isinstance(step, int):
+            return self._ns(step * self.slots_per_step * self.slot_s)
+        return self.now_ns
+
+
+class _Channel(NamedTuple):
+    topic: str
+    encoding: str
+    schema_name: str
+    schema_data: bytes
+    metadata: dict[str, str]
+
+
+class McapSink:
+    """MCAP files with lazily registered schemas and channels, time-bounded chunks and rolling.
+
+    Every file is complete in itself: a channel first written after a roll is registered again in the
+    new file, and the run's metadata is repeated.
+    """
+
+    def __init__(self, out: Path, *, chunk_size: int, flush_interval_s: float, split_size: int | None) -> None:
+        self.out = out
+        self.chunk_size = chunk_size
+        self.flush_interval_s = flush_interval_s
+        self.split_size = split_size
+        self.paths: list[Path] = []
+        self.channels: dict[str, _Channel] = {}
+        self.metadata: dict[str, dict[str, str]] = {}
+        """metadata written into every file (the run's)."""
+        self.messages = 0
+        self.bytes_closed = 0
+        self._stream: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._ids: dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
+        self._pending = 0
+        self._oldest = 0.0
+        self._finalize: Callable[[], None] | None = None
+        self._open()
+
+    # -- files -----------------------------------------------------------------------------------
+    def _open(self) -> None:
+        path = self.out if self.split_size is None else split_path(self.out, len(self.paths))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream = open(path, "wb")  # closed in _close_file
+        # The mcap writer closes a chunk only when it is full; time-bounded chunks need its (private)
+        # finalizer, and then this class decides when a chunk is closed. Without it (another mcap
+        # release), the writer bounds chunks by size alone.
+        own = hasattr(Writer, "_Writer__finalize_chunk")
+        w = Writer(self._stream, chunk_size=1 << 62 if own else self.chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile="", library=f"uavmec {__version__} recorder")
+        self._writer = w
+        self._finalize = getattr(w, "_Writer__finalize_chunk", None)
+        if self._finalize is None and not self.paths:
+            log.warning("this mcap release has no chunk finalizer: chunks are bounded by size only")
+        self._ids, self._schema_ids = {}, {}
+        self.paths.append(path)
+        for name, data in self.metadata.items():
+            w.add_metadata(name, data)
+        self._sync()
+
+    def _close_file(self, stats: dict[str, str] | None = None) -> None:
+        assert self._writer is not None and self._stream is not None
+        if stats is not None:
+            self._writer.add_metadata("uavmec.recording", stats)
+        self._writer.finish()
+        self._stream.flush()
+        self.bytes_closed += self._stream.tell()
+        self._stream.close()
+        self._writer = None
+        self._stream = None
+
+    def _sync(self) -> None:
+        """Hand what the writer has written to the OS (a SIGKILL after this loses nothing of it)."""
+        assert self._stream is not None
+        self._stream.flush()
+
+    def flush_chunk(self) -> None:
+        """Close the open chunk (if it has messages), write it out, and roll if the file is full."""
+        if self._pending and self._finalize is not None:
+            self._finalize()
+        self._pending = 0
+        self._sync()
+        assert self._stream is not None
+        if self.split_size is not None and self._stream.tell() >= self.split_size:
+            self._close_file()
+            self._open()
+
+    def tick(self) -> None:
+        """Time-bounded chunks: flush one that has been open for flush_interval_s."""
+        if self._pending and time.monotonic() - self._oldest >= self.flush_interval_s:
+            self.flush_chunk()
+
+    def bytes_written(self) -> int:
+        return self.bytes_closed + (self._stream.tell() if self._stream is not None else 0)
+
+    # -- content ---------------------------------------------------------------------------------
+    def add_metadata(self, name: str, data: dict[str, str], *, every_file: bool = True) -> None:
+        if every_file:
+            self.metadata[name] = data
+        assert self._writer is not None
+        self._writer.add_metadata(name, data)
+        self._sync()
+
+    def declare(self, topic: str, encoding: str, schema_name: str = "", schema_data: bytes = b"",
+                metadata: dict[str, str] | None = None) -> None:
+        if topic not in self.channels:
+            self.channels[topic] = _Channel(topic, encoding, schema_name, schema_data, metadata or {})
+
+    def write(self, topic: str, data: bytes, log_ns: int, pub_ns: int) -> None:
+        """Write one message on a declared channel."""
+        assert self._writer is not None
+        cid = self._ids.get(topic)
+        if cid is None:
+            ch = self.channels[topic]
+            sid = 0
+            if ch.schema_name:
+                sid = self._schema_ids.get(ch.schema_name, 0)
+                if not sid:
+                    sid = self._schema_ids[ch.schema_name] = self._writer.register_schema(
+                        ch.schema_name, "jsonschema", ch.schema_data)
+            cid = self._ids[topic] = self._writer.register_channel(topic, ch.encoding, sid, ch.metadata)
+        self._writer.add_message(cid, log_time=log_ns, publish_time=pub_ns, data=data, sequence=self.messages)
+        self.messages += 1
+        if not self._pending:
+            self._oldest = time.monotonic()
+        self._pending += len(data) + 32
+        if self._finalize is None:  # the writer closes full chunks itself: hand each to the OS
+            self._sync()
+        elif self._pending >= self.chunk_size:
+            self.flush_chunk()
+
+    def close(self, stats: dict[str, str]) -> None:
+        if self._writer is not None:
+            self._close_file(stats)
+
+
+class Sample(NamedTuple):
+    log_ns: int
+    key: str
+    payload: bytes
+
+
+@dataclass
+class RecordStats:
+    messages: Counter[str]
+    """messages written per run topic ('uav/*/telemetry', ...)."""
+    rejected: Counter[str]
+    dropped: int
+    weights_skipped: int
+    paths: list[Path]
+    bytes: int
+    wall_s: float
+
+    def as_metadata(self) -> dict[str, str]:
+        return {"messages": json.dumps(dict(sorted(self.messages.items()))),
+                "rejected": json.dumps(dict(sorted(self.rejected.items()))), "dropped": str(self.dropped),
+                "weights_skipped": str(self.weights_skipped), "wall_s": f"{self.wall_s:.3f}"}
+
+
+class Recorder:
+    """Files samples of one run into a McapSink (no Zenoh here: `record` feeds it)."""
+
+    def __init__(self, keys: Keys, opts: RecordOptions) -> None:
+        self.keys = keys
+        self.opts = opts
+        self.sink = McapSink(opts.out, chunk_size=opts.chunk_size, flush_interval_s=opts.flush_interval_s,
+                             split_size=opts.split_size)
+        self.clock = SimClock()
+        self.meta: RunMeta | None = None
+        self.origin: Any = None
+        self.coverage_radius_m = 60.0
+        self.counts: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()
+        self._logged: set[str] = set()
+        self.weights_seen = 0
+        self.weights_skipped = 0
+        self._held_weights: Sample | None = None
+        self.done: RunDone | None = None
+        self.sink.add_metadata("uavmec.recorder", {
+            "uavmec_version": __version__, "run_id": keys.run_id, "key_expr": keys.all,
+            "split_size": str(opts.split_size or 0), "weights_every": str(opts.weights_every),
+            "started_unix_ns": str(time.time_ns())})
+        self._setup_foxglove_origin(None)
+
+    # -- metadata --------------------------------------------------------------------------------
+    def _setup_foxglove_origin(self, meta: RunMeta | None) -> None:
+        from protocol.mavlink import GeoOrigin
+        from uavmec.config import Scenario
+
+        scn = Scenario()
+        if meta is not None:
+            from uavmec.service import ServiceError, scenario_of
+
+            try:
+                scn = scenario_of(meta)
+            except ServiceError as err:
+                self.reject("scenario", f"RunMeta scenario: {err}")
+        self.origin = GeoOrigin.from_area(scn.area)
+        self.coverage_radius_m = scn.fleet.coverage_radius_m
+        self.clock.set_scenario(scn.slot_s, scn.fleet.slots_per_step)
+
+    def _on_meta(self, meta: RunMeta) -> None:
+        if self.meta is not None:
+            return
+        self.meta = meta
+        self._setup_foxglove_origin(meta)
+        run = {f: str(getattr(meta, f)) for f in meta.__struct_fields__ if f != "scenario_toml"}
+        self.sink.add_metadata("uavmec.run", run)
+        self.sink.add_metadata("uavmec.scenario", {"toml": meta.scenario_toml, "seed": str(meta.seed),
+                                                   "uavmec_version": meta.uavmec_version})
+
+    def reject(self, kind: str, detail: str) -> None:
+        self.rejected[kind] += 1
+        if kind not in self._logged:
+            self._logged.add(kind)
+            log.warning("recorder rejected a sample (%s): %s", kind, detail)
+
+    # -- samples ---------------------------------------------------------------------------------
+    def handle(self, s: Sample) -> None:
+        """Validate one sample and write it (and what is derived from it); never raises on bad input."""
+        if not s.key.startswith(self.keys.root + "/"):
+            self.reject("foreign", f"{s.key} is not under {self.keys.root}")
+            return
+        topic = self.keys.topic_of(s.key)
+        if topic == WEIGHTS_TOPIC:
+            self._handle_weights(s)
+            return
+        cls = message_type(topic)
+        if cls is None:
+            self.reject("unknown_topic", s.key)
+            self.sink.declare(s.key, BINARY_ENCODING, metadata={"uavmec.topic": topic})
+            self._write(topic, s.key, s.payload, s.log_ns, self.clock.now_ns)
+            return
+        try:
+            msg = decode(s.payload, cls)
+        except ProtocolError as err:
+            self.reject(err.kind, f"{s.key}: {err}")
+            return
+        if isinstance(msg, RunMeta):
+            self._on_meta(msg)
+        elif isinstance(msg, RunDone):
+            self.done = msg
+        pub = self.clock.time_ns(msg)
+        self.sink.declare(s.key, "json", SCHEMA_PREFIX + cls.__name__, schema_json(cls).encode(),
+                          {"uavmec.topic": topic, "uavmec.schema_version": str(cls.VERSION)})
+        self._write(topic, s.key, s.payload, s.log_ns, pub)
+        if self.opts.foxglove:
+            self._foxglove(msg, s.log_ns, pub)
+
+    def _write(self, topic: str, channel: str, data: bytes, log_ns: int, pub_ns: int) -> None:
+        self.sink.write(channel, data, log_ns, pub_ns)
+        self.counts[topic] += 1
+
+    def _handle_weights(self, s: Sample) -> None:
+        try:
+            decode_weights(s.payload)
+        except ProtocolError as err:
+            self.reject(err.kind, f"{s.key}: {err}")
+            return
+        n = self.weights_seen
+        self.weights_seen += 1
+        every = self.opts.weights_every
+        if every <= 0:
+            self.weights_skipped += 1
+            return
+        if n % every == 0:
+            self._write_weights(s)
+            self._held_weights = None
+        else:
+            if self._held_weights is not None:
+                self.weights_skipped += 1
+            self._held_weights = s  # written at the end if it turns out to be the last
+
+    def _write_weights(self, s: Sample) -> None:
+        self.sink.declare(s.key, BINARY_ENCODING, metadata={
+            "uavmec.topic": WEIGHTS_TOPIC, "uavmec.format": "UMW1 weight blob (protocol.codec.encode_weights)",
+            "uavmec.header_schema": SCHEMA_PREFIX + "WeightsHeader"})
+        self._write(WEIGHTS_TOPIC, s.key, s.payload, s.log_ns, self.clock.now_ns)
+
+    def _foxglove(self, msg: Message, log_ns: int, pub_ns: int) -> None:
+        if isinstance(msg, WorldSlot):
+            for k, fix in enumerate(foxglove.location_fixes(msg, self.origin, log_ns)):
+                self._derived(foxglove.LOCATION_TOPIC.format(k=k), "foxglove.LocationFix", fix, log_ns, pub_ns)
+            self._derived(foxglove.SCENE_TOPIC, "foxglove.SceneUpdate",
+                          foxglove.scene_update(msg, self.coverage_radius_m, log_ns), log_ns, pub_ns)
+        elif isinstance(msg, UrgencyMap):
+            self._derived(foxglove.GRID_TOPIC, "foxglove.Grid", foxglove.grid(msg, log_ns), log_ns, pub_ns)
+
+    def _derived(self, topic: str, schema: str, body: dict[str, Any], log_ns: int, pub_ns: int) -> None:
+        self.sink.declare(topic, "json", schema, foxglove.schema_bytes(schema), {"uavmec.derived": "true"})
+        self.sink.write(topic, json.dumps(body, separators=(",", ":")).encode(), log_ns, pub_ns)
+        self.counts[topic] += 1
+
+    def close(self, dropped: int, wall_s: float) -> RecordStats:
+        if self._held_weights is not None:
+            self._write_weights(self._held_weights)
+            self._held_weights = None
+        stats = RecordStats(Counter(self.counts), Counter(self.rejected), dropped, self.weights_skipped,
+                            self.sink.paths, 0, wall_s)
+        self.sink.close(stats.as_metadata())
+        stats.bytes = self.sink.bytes_closed
+        return stats
+
+
+class EndOfRun:
+    """When a recording of a run is over: after its RunDone, once every service that was seen alive has
+    left (and half a second passed for its last samples), or `linger_s` after RunDone at the latest."""
+
+    def __init__(self, linger_s: float, grace_s: float = 0.5) -> None:
+        self.linger_s, self.grace_s = linger_s, grace_s
+        self.participants: set[str] = set()
+        self.done_at: float | None = None
+        self.gone_since: float | None = None
+
+    def over(self, done: bool, live: set[str], idle: bool) -> bool:
+        live = {s for s in live if not s.startswith(RECORDER)}
+        self.participants |= live
+        if not done:
+            return False
+        now = time.monotonic()
+        self.done_at = self.done_at or now
+        if self.participants & live:
+            self.gone_since = None
+        elif self.gone_since is None:
+            self.gone_since = now
+        gone = self.gone_since is not None and now - self.gone_since >= self.grace_s and idle
+        return gone or now - self.done_at >= self.linger_s
+
+
+def record(keys: Keys, endpoints: Endpoints, opts: RecordOptions, stop: threading.Event | None = None,
+           on_ready: Callable[[], None] | None = None) -> RecordStats:
+    """Record run `keys.run_id` until it is over (RunDone, then every service gone) or `stop` is set.
+
+    The liveliness token `alive/<opts.service>` is declared after the subscription: a twin started
+    with `--wait-for recorder` begins the run only once the recorder hears everything.
+    """
+    stop = stop or threading.Event()
+    inbox: queue.Queue[Sample] = queue.Queue(maxsize=opts.max_queue)
+    dropped = 0
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        nonlocal dropped
+        try:
+            inbox.put_nowait(Sample(time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+        except queue.Full:
+            dropped += 1
+
+    t0 = time.monotonic()
+    rec = Recorder(keys, opts)
+    with Bus(keys, endpoints, opts.service) as bus:
+        sub = bus.session.declare_subscriber(keys.all, on_sample)
+        bus.watch_liveliness()
+        bus.announce()
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                on_sample(reply.ok)
+
+        bus.session.get(keys.meta, on_reply)  # a late recorder still gets RunMeta from the twin's queryable
+        if on_ready is not None:
+            on_ready()
+        end = EndOfRun(opts.linger_s)
+        try:
+            while not stop.is_set():
+                try:
+                    rec.handle(inbox.get(timeout=0.1))
+                except queue.Empty:
+                    pass
+                rec.sink.tick()
+                if end.over(rec.done is not None, bus.live(), inbox.empty()):
+                    break
+            while True:  # what already arrived is written
+                try:
+                    rec.handle(inbox.get_nowait())
+                except queue.Empty:
+                    break
+        finally:
+            sub.undeclare()
+            stats = rec.close(dropped, time.monotonic() - t0)
+    if dropped:
+        log.warning("recorder dropped %d samples (queue full)", dropped)
+    return stats
+
+
+def parse_size(text: str) -> int:
+    """'64M', '512k', '2G' or a plain byte count."""
+    t = text.strip().upper().removesuffix("B").removesuffix("I")
+    mult = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}.get(t[-1:], 1)
+    try:
+        n = int(float(t[:-1] if mult > 1 else t) * mult)
+    except ValueError:
+        raise ValueError(f"not a size: {text!r} (use e.g. 64M, 512K or a byte count)") from None
+    if n <= 0:
+        raise ValueError(f"size must be > 0, got {text!r}")
+    return n
