@@ -5,20 +5,33 @@ observation -> (its previous experience to the cloud) -> action with the shared 
 the weights PolicyReady names) -> AgentAction. Each slot: the bits it collected and the cloud's
 allocation -> serve the queue -> AgentTelemetry. Without an allocation in time (the cloud is gone)
 it applies the safe rule: edge processing at the closed-form f* of its own queue, no offloading.
+
+With a flight controller (`--fc ADDRESS`, `AgentMavlinkOptions`) the agent is also the UAV's MAVLink
+companion computer (system id k + 1, component 191): at each path step it sends its action's waypoint
+as SET_POSITION_TARGET_LOCAL_NED (local NED: x north, y east, z down = minus the optimal altitude of
+the region under the waypoint) before it announces the action, and a background thread re-sends it
+at 4 Hz with its own HEARTBEAT at 1 Hz while reading the controller's telemetry. The waypoint is
+planned from the twin's shared picture of the UAV positions (the square, which is what makes lock-step
+runs identical to `uavmec sim`); the controller's LOCAL_POSITION_NED is checked against it at every
+path step (`fc_position_off` counts steps where they differ by more than 1 m).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from agents.edge import serve
+from agents.mavlink_link import FlightControllerLink
 from agents.pilot import Choice, PolicyName, agent_streams, decide, observation_of
 from agents.policy import RAW_FORMAT, ActingNet, Policy, param_shapes
 from cloud.lyapunov import optimal_frequency
+from protocol import mavlink as pm
 from protocol.codec import ProtocolError, decode_weights
 from protocol.keys import agent_service
 from protocol.messages import (
@@ -34,12 +47,34 @@ from protocol.messages import (
     pack_array,
 )
 from twin.kinematics import waypoints
+from twin.terrain import TerrainMap, altitude_at, make_terrain
 from uavmec.bus import Bus
 from uavmec.config import Scenario
 from uavmec.mailbox import Mailbox, Route
 from uavmec.service import ServiceOptions, fetch_meta, publish_health, scenario_of
+from uavmec.streams import Stream, rng
 
 log = logging.getLogger("uavmec.agent")
+POSITION_CHECK_M = 1.0
+"""A path step whose flight-controller position is farther than this from the twin's is counted."""
+
+
+@dataclass(frozen=True)
+class AgentMavlinkOptions:
+    """The agent's MAVLink link (CLI `uavmec agent --fc ADDRESS --mavlink-key FILE`)."""
+
+    fc: str | None = None
+    """the flight controller: `udpout:HOST:PORT` (the twin's vehicle port, a SITL or a real autopilot's
+    udpin) or `udpin:HOST:PORT` (listen; answer the autopilot that sends there)."""
+    key_file: Path | None = None
+    """MAVLink 2 signing key file: sign setpoints, verify telemetry."""
+    setpoint_rate_hz: float = 4.0
+    """re-sending rate of the active setpoint between path steps (>= 2 Hz)."""
+
+
+def terrain_of(scn: Scenario) -> TerrainMap:
+    """The run's terrain regions, drawn exactly as the twin draws them (same seed and stream)."""
+    return make_terrain(scn.terrain, scn.area, scn.fleet.coverage_radius_m, rng(scn.seed, Stream.TERRAIN))
 
 
 class Pending(NamedTuple):
@@ -62,7 +97,8 @@ class Sensed(NamedTuple):
 class Agent:
     """Agent k's state and loop."""
 
-    def __init__(self, k: int, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus) -> None:
+    def __init__(self, k: int, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus,
+                 link: FlightControllerLink | None = None) -> None:
         if not 0 <= k < scn.fleet.count:
             raise ValueError(f"agent id {k} is outside this run's UAVs 0..{scn.fleet.count - 1}")
         self.k, self.scn, self.meta, self.opts, self.bus = k, scn, meta, opts, bus
@@ -88,6 +124,11 @@ class Agent:
         self.step_seen: dict[int, int] = {}
         self.mail.on_message = self.on_message
         self.action = 8
+        self.link = link
+        self.terrain = terrain_of(scn) if link is not None else None
+        self.fc_position_off = 0
+        self.fc_position_error_m = 0.0
+        """largest horizontal distance seen between the controller's position and the twin's, m."""
 
     # -- weights ---------------------------------------------------------------------------------
     def adopt_weights(self) -> None:
@@ -197,6 +238,8 @@ class Agent:
                                 self.net, explore_on=self.meta.learn)
         self.action = int(choice.actions[0])
         target = waypoints(seen.uav_xy[ids], choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
+        if self.link is not None:
+            self.fly(seen.uav_xy[self.k], target)
         self.bus.publish(self.keys.uav(self.k, "action"), AgentAction(
             step=step, uav_id=self.k, action=self.action, target_x_m=float(target[0]), target_y_m=float(target[1]),
             epsilon=choice.epsilon, weights_version=max(self.weights_version, 0)))
@@ -210,6 +253,33 @@ class Agent:
         self.step_bits.pop(step - 1, None)
         self.step_seen.pop(step - 1, None)
         return True
+
+    def fly(self, here: np.ndarray, target: np.ndarray) -> None:
+        """Check the controller's position against the twin's, then send the waypoint (before AgentAction,
+        so that a lock-step twin finds the setpoint there when the action arrives)."""
+        assert self.link is not None and self.terrain is not None
+        self.link.tick()
+        pos = self.link.position_m
+        if pos is not None:
+            err = float(np.hypot(pos[0] - here[0], pos[1] - here[1]))
+            self.fc_position_error_m = max(self.fc_position_error_m, err)
+            if err > POSITION_CHECK_M and not self.opts.realtime:
+                self.fc_position_off += 1
+        alt = float(altitude_at(self.terrain, target[None])[0])
+        self.link.goto(float(target[0]), float(target[1]), alt)
+
+    def counters(self, slot: int) -> dict[str, int]:
+        c = {"slot": slot, "fallbacks": self.fallbacks}
+        if self.link is not None:
+            lk = self.link
+            for kind, n in (("mavlink_signature", lk.rejected_signature), ("mavlink_malformed", lk.bad_packets)):
+                if n:
+                    self.bus.rejected[kind] = n  # into Health.rejected with the Zenoh refusals
+            c.update({"mavlink_setpoints_sent": lk.setpoints_sent, "mavlink_messages_in": lk.messages_in,
+                      "mavlink_bad_packets": lk.bad_packets, "mavlink_rejected_signature": lk.rejected_signature,
+                      "mavlink_send_errors": lk.send_errors, "fc_position_off": self.fc_position_off,
+                      "fc_position_error_mm": round(1000 * self.fc_position_error_m)})
+        return c
 
     # -- one slot --------------------------------------------------------------------------------
     def serve_slot(self, slot: int) -> None:
@@ -256,13 +326,24 @@ class Agent:
                 slot += 1
             step += 1
             if step % 20 == 0:
-                publish_health(self.bus, {"slot": slot, "fallbacks": self.fallbacks})
+                publish_health(self.bus, self.counters(slot))
         if self.pending is not None:  # the final square closes the last experience
             self.wait_for(lambda: self.pending is None, "the final square", self._timeout())
-        publish_health(self.bus, {"slot": slot, "fallbacks": self.fallbacks})
+        counters = self.counters(slot)
+        if self.link is not None:
+            log.info("agent %d MAVLink: %s", self.k, {k: v for k, v in counters.items() if k not in ("slot",)})
+        publish_health(self.bus, counters)
 
 
-def serve_agent(k: int, opts: ServiceOptions, bus: Bus) -> None:
+def open_link(k: int, scn: Scenario, mavlink: AgentMavlinkOptions) -> FlightControllerLink:
+    """Agent k's link to its flight controller (system id k + 1), flying at the path speed."""
+    assert mavlink.fc is not None
+    key = pm.load_key(mavlink.key_file) if mavlink.key_file is not None else None
+    speed = pm.path_speed_m_s(scn.fleet.step_m, scn.fleet.slots_per_step, scn.slot_s)
+    return FlightControllerLink(k + 1, mavlink.fc, key, speed_m_s=speed, setpoint_rate_hz=mavlink.setpoint_rate_hz)
+
+
+def serve_agent(k: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOptions | None = None) -> None:
     """Join a run as agent k and fly it to its end."""
     keys = bus.keys
     for topic in ("square", "collect"):
@@ -270,10 +351,21 @@ def serve_agent(k: int, opts: ServiceOptions, bus: Bus) -> None:
     for key in (keys.alloc, keys.policy, keys.weights, keys.done):
         bus.subscribe(key)
     meta = fetch_meta(bus, opts.join_timeout_s)
-    agent = Agent(k, scenario_of(meta), meta, opts, bus)
-    bus.announce(agent_service(k))
-    if agent.net is not None:
-        agent.fetch_weights()
-    t0 = time.monotonic()
-    agent.run()
-    log.info("agent %d done in %.1f s", k, time.monotonic() - t0)
+    scn = scenario_of(meta)
+    link = open_link(k, scn, mavlink) if mavlink is not None and mavlink.fc else None
+    try:
+        if link is not None:
+            link.tick()  # the first HEARTBEAT leaves before the liveliness token: the twin knows we fly by MAVLink
+            link.start()
+            log.info("agent %d: flight controller %s (system %d) from %s%s", k, mavlink.fc if mavlink else "",
+                     link.k, link.local_address, ", signed" if link.mav.signing.sign_outgoing else "")
+        agent = Agent(k, scn, meta, opts, bus, link)
+        bus.announce(agent_service(k))
+        if agent.net is not None:
+            agent.fetch_weights()
+        t0 = time.monotonic()
+        agent.run()
+        log.info("agent %d done in %.1f s", k, time.monotonic() - t0)
+    finally:
+        if link is not None:
+            link.close()

@@ -17,9 +17,10 @@ K <= 250 sockets is well inside the default descriptor limit; one `selectors` lo
 
 Ground station: `gcs=("HOST", PORT)` (CLI `--gcs udpout:HOST:PORT`) opens one more socket that sends
 every vehicle's telemetry there, forwards the agents' own datagrams (their HEARTBEATs) as a MAVLink
-router would, and accepts the GCS's messages: each is handed to every controller, which acts only on
-what is addressed to its system id (commands are ACKed back to the GCS; a SET_POSITION_TARGET_LOCAL_NED
-for vehicle k flies vehicle k). With a signing key, GCS messages must be signed with it too.
+router would, and accepts the GCS's messages: each goes to the controller whose system id it names
+(to every controller when it names none; commands are ACKed back to the GCS; a
+SET_POSITION_TARGET_LOCAL_NED for vehicle k flies vehicle k). With a signing key, GCS messages must be
+signed with it too.
 
 Nothing here raises on network input: garbage counts in `bad_packets`; send failures (no listener,
 ICMP port unreachable reported on the next call) count in `send_errors`.
@@ -35,8 +36,11 @@ import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType, TracebackType
+from typing import NamedTuple
 
 import numpy as np
 
@@ -62,6 +66,57 @@ def parse_udp_address(spec: str) -> Address:
     return host, int(port)
 
 
+class VehiclePorts(NamedTuple):
+    """Where the twin's simulated flight controllers listen (`--mavlink`)."""
+
+    host: str
+    base_port: int
+    """vehicle k listens on base_port + k (0: every vehicle on an ephemeral port); unused with `ports`."""
+    ports: dict[int, int] | None
+    """explicit system id k -> port, for k = 1..K."""
+
+
+def parse_vehicle_ports(spec: str, count: int) -> VehiclePorts:
+    """`udp:HOST:BASE` (vehicle k on BASE + k; 0: ephemeral) or `udp:HOST:P1,P2,...,PK` (one port per vehicle).
+
+    `udpin:` or no prefix mean the same: the vehicles listen like an autopilot's udpin port.
+    """
+    s = spec
+    for prefix in ("udpin:", "udp:"):
+        if s.startswith(prefix):
+            s = s[len(prefix):]
+            break
+    host, sep, ports = s.rpartition(":")
+    parts = ports.split(",")
+    if not sep or not host or not all(p.isdigit() and 0 <= int(p) <= 65535 for p in parts):
+        raise ValueError(f"--mavlink expects udp:HOST:BASE_PORT or udp:HOST:P1,...,PK, got {spec!r}")
+    if len(parts) == 1:
+        base = int(parts[0])
+        if base and base + count > 65535:
+            raise ValueError(f"--mavlink base port {base} + {count} vehicles is past 65535")
+        return VehiclePorts(host, base, None)
+    if len(parts) != count:
+        raise ValueError(f"--mavlink lists {len(parts)} ports for {count} vehicles")
+    explicit = {k: int(p) for k, p in enumerate(parts, start=1)}
+    if len(set(explicit.values())) != count or 0 in explicit.values():
+        raise ValueError(f"--mavlink ports must be distinct and non-zero, got {spec!r}")
+    return VehiclePorts(host, 0, explicit)
+
+
+def free_udp_ports(count: int, host: str = "127.0.0.1") -> list[int]:
+    """`count` distinct UDP ports free on `host` right now (for a launcher about to start a twin)."""
+    socks: list[socket.socket] = []
+    try:
+        for _ in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks.append(s)
+            s.bind((host, 0))
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
 class MavlinkEndpoint:
     """Vehicle k's flight controller on UDP port `base_port + k` (or ephemeral), optional GCS forwarding.
 
@@ -70,7 +125,8 @@ class MavlinkEndpoint:
     """
 
     def __init__(self, bank: FlightControllerBank, *, host: str = "127.0.0.1", base_port: int = DEFAULT_BASE_PORT,
-                 gcs: Address | None = None, signing_key: bytes | None = None, peer_timeout_s: float = 10.0,
+                 ports: Mapping[int, int] | None = None, gcs: Address | None = None,
+                 signing_key: bytes | None = None, peer_timeout_s: float = 10.0,
                  max_peers: int = 4, clock: Callable[[], float] = time.monotonic) -> None:
         self.bank = bank
         self._clock = clock  # peer liveness is wall time: the twin's clock may run faster (lock-step mode)
@@ -95,7 +151,8 @@ class MavlinkEndpoint:
         try:
             for fc in bank:
                 k = fc.system_id
-                sock = self._open((host, 0 if base_port == 0 else base_port + k))
+                port = ports[k] if ports is not None else (0 if base_port == 0 else base_port + k)
+                sock = self._open((host, port))
                 self._sockets[k] = sock
                 self.ports[k] = int(sock.getsockname()[1])
                 self._selector.register(sock, selectors.EVENT_READ, k)
@@ -172,7 +229,12 @@ class MavlinkEndpoint:
         self.bad_packets += dec.bad + dec.rejected_signature
         self.gcs_packets_in += len(dec.messages)
         for msg in dec.messages:
+            # A GCS link is shared by the fleet: a message goes to the vehicle it names (all of them when it
+            # names none), so the other vehicles do not count it as addressed to someone else.
+            target = int(getattr(msg, "target_system", 0) or 0)
             for fc in self.bank:
+                if target and target != fc.system_id:
+                    continue
                 for reply in fc.handle(msg, now_s):
                     self._to_gcs(pm.encode(fc.mav, reply))
 
@@ -238,6 +300,163 @@ class MavlinkEndpoint:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+@dataclass(frozen=True)
+class TwinMavlinkOptions:
+    """The twin service's MAVLink side (CLI `uavmec twin --mavlink ... --gcs ... --mavlink-key ...`)."""
+
+    listen: str | None = None
+    """where the vehicles listen: `udp:HOST:BASE` (vehicle k on BASE + k) or `udp:HOST:P1,...,PK`; None
+    with `gcs` set: ephemeral loopback ports."""
+    gcs: str | None = None
+    """`udpout:HOST:PORT` of a ground station that gets every vehicle's MAVLink."""
+    key_file: Path | None = None
+    """MAVLink 2 signing key file (32 raw bytes or 64 hex characters): sign telemetry, verify setpoints."""
+    setpoint_wait_s: float = 5.0
+    """lock-step: how long (wall) the twin waits for an agent's setpoint after its AgentAction arrived."""
+
+    @property
+    def enabled(self) -> bool:
+        return self.listen is not None or self.gcs is not None
+
+
+TARGET_TOLERANCE_M = 1e-3
+"""A flight controller flies "the action's waypoint" when its target is within this of it (the wire is float32)."""
+
+
+class TwinMavlink:
+    """The twin's K simulated flight controllers on UDP, flown on the twin's clock (simulated seconds).
+
+    Lock-step: the twin calls `await_targets` once per path step (every agent on MAVLink has sent the
+    setpoint of its action) and `slot_done` after each slot (fly one slot, stream telemetry stamped
+    with the simulated time). Real time: `tick(now_s)` between slots. The world itself still moves by
+    the kinematics waypoints of the actions (so the run stays identical to `uavmec sim`); the
+    controllers fly the setpoints the agents sent, and `off_target` counts the path steps where the two
+    disagreed (a late, lost or rejected setpoint).
+    """
+
+    def __init__(self, scn: Scenario, opts: TwinMavlinkOptions, xy_m: np.ndarray, alt_m: np.ndarray) -> None:
+        key = pm.load_key(opts.key_file) if opts.key_file is not None else None
+        vp = parse_vehicle_ports(opts.listen or "udp:127.0.0.1:0", scn.fleet.count)
+        self.opts = opts
+        self.signed = key is not None
+        self.bank = FlightControllerBank.from_scenario(scn, signing_key=key)
+        self.bank.teleport(xy_m, alt_m)
+        self.endpoint = MavlinkEndpoint(self.bank, host=vp.host, base_port=vp.base_port, ports=vp.ports,
+                                        gcs=parse_udp_address(opts.gcs) if opts.gcs else None, signing_key=key)
+        self.now_s = 0.0
+        self.late_setpoints = 0
+        """path steps where an agent on MAVLink had not sent its setpoint within `setpoint_wait_s`."""
+        self.off_target = 0
+        """(path step, vehicle) pairs whose controller was not flying to the action's waypoint."""
+
+    @property
+    def ports(self) -> dict[int, int]:
+        return self.endpoint.ports
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Take every waiting datagram (setpoints, heartbeats, GCS commands)."""
+        return self.endpoint.poll(self.now_s, timeout_s)
+
+    def advance_to(self, now_s: float) -> None:
+        """Fly every vehicle up to simulated time `now_s`."""
+        if now_s > self.now_s:
+            self.bank.advance(now_s - self.now_s, now_s)
+            self.now_s = now_s
+
+    def tick(self, now_s: float) -> None:
+        """Real time: take datagrams, fly to `now_s`, stream what is due."""
+        self.poll()
+        self.advance_to(now_s)
+        self.endpoint.send_telemetry(self.now_s)
+
+    def slot_done(self, end_s: float, urgency: float) -> None:
+        """Lock-step: one slot ran up to `end_s`: fly there, stream its telemetry."""
+        self.poll()
+        self.advance_to(end_s)
+        self.bank.set_urgency(urgency)
+        self.endpoint.send_telemetry(self.now_s)
+
+    def on_agent(self, i: int, power_w: float, queue_bits: float) -> None:
+        """UAV i's latest edge power P_k (W, drains the battery) and queue Q_k (bits), for the telemetry."""
+        fc = self.bank[i]
+        fc.set_edge_power(power_w)
+        fc.set_queue_bits(queue_bits)
+
+    def on_mavlink(self, i: int) -> bool:
+        """Whether UAV i's agent flies by MAVLink (its companion heartbeat or a setpoint has been heard)."""
+        fc = self.bank[i]
+        return fc.last_companion_heartbeat_s is not None or fc.setpoint_count > 0
+
+    def on_target(self, i: int, x_m: float, y_m: float, alt_m: float) -> bool:
+        t = self.bank[i].target_m
+        return t is not None and (abs(t[0] - x_m) <= TARGET_TOLERANCE_M and abs(t[1] - y_m) <= TARGET_TOLERANCE_M
+                                  and abs(t[2] - alt_m) <= TARGET_TOLERANCE_M)
+
+    def await_targets(self, ids: Sequence[int], xy_m: np.ndarray, alt_m: np.ndarray,
+                      timeout_s: float | None = None) -> list[int]:
+        """Lock-step: wait until every UAV of `ids` whose agent is on MAVLink flies to its waypoint.
+
+        xy_m (K, 2) and alt_m (K,) are the path step's waypoints. Returns the UAVs still off target
+        after the wait (counted in `late_setpoints` and `off_target`).
+        """
+        wait = self.opts.setpoint_wait_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + wait
+
+        def missing() -> list[int]:
+            return [i for i in ids if self.on_mavlink(i)
+                    and not self.on_target(i, float(xy_m[i, 0]), float(xy_m[i, 1]), float(alt_m[i]))]
+
+        self.poll()
+        left = missing()
+        while left:
+            rest = deadline - time.monotonic()
+            if rest <= 0:
+                break
+            self.poll(min(rest, 0.05))
+            left = missing()
+        if left:
+            self.late_setpoints += 1
+            self.off_target += len(left)
+        return left
+
+    def hold(self, i: int) -> None:
+        self.bank.hold(i)
+
+    def rejected(self) -> dict[str, int]:
+        """Rejected setpoints (and packets failing the signature check) by reason, over all vehicles."""
+        out: dict[str, int] = {}
+        for fc in self.bank:
+            for reason, n in fc.rejected.items():
+                out[reason] = out.get(reason, 0) + n
+        return out
+
+    def refused(self) -> dict[str, int]:
+        """Refused MAVLink input by kind, for the twin's Health `rejected` (and so the run summary's
+        rejected_inputs): mavlink_<reason> per setpoint rejection reason (signature, non_finite,
+        out_of_area, altitude, frame, type_mask, disarmed), mavlink_other_target for a vehicle's port
+        receiving another system's setpoint or command, mavlink_malformed for garbage."""
+        out = {f"mavlink_{r}": n for r, n in self.rejected().items() if n}
+        other = sum(fc.ignored_other_target for fc in self.bank)
+        if other:
+            out["mavlink_other_target"] = other
+        if self.endpoint.bad_packets:
+            out["mavlink_malformed"] = self.endpoint.bad_packets
+        return out
+
+    def counters(self) -> dict[str, int]:
+        """For the twin's Health: setpoints taken and rejected (by reason), ignored, bad, late."""
+        c = {"mavlink_setpoints": sum(fc.setpoint_count for fc in self.bank),
+             "mavlink_ignored_other_target": sum(fc.ignored_other_target for fc in self.bank),
+             "mavlink_bad_packets": self.endpoint.bad_packets, "mavlink_send_errors": self.endpoint.send_errors,
+             "mavlink_late_setpoints": self.late_setpoints, "mavlink_off_target": self.off_target,
+             "mavlink_datagrams_in": self.endpoint.datagrams_in, "mavlink_datagrams_out": self.endpoint.datagrams_out}
+        c.update({f"mavlink_rejected_{r}": n for r, n in sorted(self.rejected().items())})
+        return c
+
+    def close(self) -> None:
+        self.endpoint.close()
 
 
 def serve(endpoint: MavlinkEndpoint, *, tick_s: float = 0.02, duration_s: float | None = None,

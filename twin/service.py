@@ -4,6 +4,14 @@ Each path step: publish every agent its square's sensor data, collect the agents
 UAVs; each slot: run the world, publish the clock (gains, urgency, positions) and every UAV's
 collected bits, then (lock-step) wait for every live agent's telemetry. At the end: flush pending
 arrivals and publish the books (RunDone) and the urgency map.
+
+With MAVLink on (`TwinMavlinkOptions`: `--mavlink`, `--gcs`), the twin also runs one simulated flight
+controller per UAV (system id k = i + 1) on UDP. Agents send their path step's waypoint there as
+SET_POSITION_TARGET_LOCAL_NED; in lock-step the twin waits for it (after the AgentAction) so that the
+controllers fly exactly the actions' waypoints, flies them slot by slot on the simulated clock and
+streams their telemetry (to the agents and a ground station) stamped with the simulated time. The
+world itself moves by the kinematics waypoints of the actions, as in `uavmec sim`, so MAVLink in
+the loop changes no result; disagreements (late or rejected setpoints) are counted in Health.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from agents.pilot import PolicyName, needs_square
 from protocol.keys import agent_service
 from protocol.messages import (
     AgentAction,
+    AgentTelemetry,
     Collection,
     RunDone,
     RunMeta,
@@ -29,6 +38,7 @@ from protocol.messages import (
 from twin import world as w
 from twin.channel import cloud_distance_m
 from twin.kinematics import HOVER, waypoints
+from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
 from uavmec import __version__
 from uavmec.bus import Bus
 from uavmec.config import Scenario, dumps_toml, scenario_to_dict
@@ -59,16 +69,64 @@ def run_meta(scn: Scenario, spec: RunSpec, opts: ServiceOptions) -> RunMeta:
 class Twin:
     """The twin service's state and loop (one instance per run)."""
 
-    def __init__(self, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> None:
+    def __init__(self, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus,
+                 mavlink: TwinMavlinkOptions | None = None) -> None:
         self.scn, self.spec, self.opts, self.bus = scn, spec, opts, bus
         self.k = scn.fleet.count
         self.keys = bus.keys
-        self.mail = Mailbox(bus, {"uav/*/action": Route(AgentAction, "step")}, self.k)
+        routes = {"uav/*/action": Route(AgentAction, "step")}
+        if mavlink is not None and mavlink.enabled:
+            routes["uav/*/telemetry"] = Route(AgentTelemetry, None)  # power and queue for the FC telemetry
+        self.mail = Mailbox(bus, routes, self.k)
         self.static, self.state, self.streams = w.make_world(scn)
         self.live = np.ones(self.k, dtype=bool)
         self.slot_period_s = scn.slot_s / opts.speed
         self.skipped = 0
         self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0}
+        self.t0 = time.monotonic()
+        self.mav: TwinMavlink | None = None
+        if mavlink is not None and mavlink.enabled:
+            xy = self.state.uav_xy
+            self.mav = TwinMavlink(scn, mavlink, xy, w.altitudes_m(self.static, xy))
+            self.mail.on_message = self._on_message
+            log.info("MAVLink: vehicles %s on %s%s%s", self.mav.ports, self.mav.endpoint.host,
+                     f", ground station {mavlink.gcs}" if mavlink.gcs else "", ", signed" if self.mav.signed else "")
+
+    def _on_message(self, topic: str, msg: object) -> None:
+        if topic == "uav/*/telemetry" and self.mav is not None and isinstance(msg, AgentTelemetry):
+            self.mav.on_agent(msg.uav_id, msg.power_w, msg.queue_bits)
+
+    def sim_now_s(self) -> float:
+        """Real time: simulated seconds since the run began."""
+        return (time.monotonic() - self.t0) * self.opts.speed
+
+    def sleep_until(self, deadline: float) -> None:
+        """Real time: take messages (and fly the flight controllers) until the monotonic `deadline`."""
+        if self.mav is None:
+            self.mail.wait(lambda: False, max(0.0, deadline - time.monotonic()))
+            return
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self.mail.pump(min(left, 0.02))
+            self.mav.tick(self.sim_now_s())
+
+    def _poll_mavlink(self) -> None:
+        if self.mav is not None:
+            self.mav.poll()
+
+    def counters(self) -> dict[str, int]:
+        """Health counters; refused MAVLink input also goes into the bus's rejected counts (Health.rejected)."""
+        c = {"slot": int(self.state.slot), "skipped_answers": self.skipped}
+        if self.mav is not None:
+            c.update(self.mav.counters())
+            for kind, n in self.mav.refused().items():
+                if n > self.bus.rejected[kind]:
+                    if not self.bus.rejected[kind]:
+                        log.warning("MAVLink input refused (%s); counted in Health", kind)
+                    self.bus.rejected[kind] = n
+        return c
 
     def agents(self) -> list[str]:
         return [agent_service(i) for i in range(self.k)]
@@ -97,7 +155,7 @@ class Twin:
     def gather_actions(self, step: int, first_slot_deadline: float) -> np.ndarray:
         """Every agent's action for the step; an agent that does not answer hovers (keeps its setpoint)."""
         if self.opts.realtime:
-            self.mail.wait(lambda: False, max(0.0, first_slot_deadline - time.monotonic()))
+            self.sleep_until(first_slot_deadline)
         else:
             self._wait_answers("uav/*/action", step)
         actions = np.full(self.k, HOVER, dtype=np.int64)
@@ -114,7 +172,7 @@ class Twin:
             self.refresh_live()
             return self.mail.have(topic, index, self.live_ids())
 
-        if not self.mail.wait(ready, self.opts.answer_timeout_s):
+        if not self.mail.wait(ready, self.opts.answer_timeout_s, idle=self._poll_mavlink):
             late = [i for i in self.live_ids() if self.mail.get(topic, index, i) is None]
             self.skipped += len(late)
             log.warning("no %s %d from agents %s within %.0f s: going on without them", topic, index, late,
@@ -146,8 +204,10 @@ class Twin:
 
     def run(self, progress: bool = False) -> RunDone:
         sps = self.scn.fleet.slots_per_step
-        t0 = time.monotonic()
+        self.t0 = t0 = time.monotonic()
         slot = step = 0
+        if self.mav is not None:  # the agents' heartbeats are in (they fly by MAVLink); first telemetry out
+            self.mav.tick(0.0)
         while slot < self.spec.slots:
             if self.opts.map_every and step % self.opts.map_every == 0:
                 self.publish_map(slot)
@@ -158,21 +218,28 @@ class Twin:
             actions = self.gather_actions(step, t0 + (slot + 1) * self.slot_period_s)
             self.timing["squares_s"] += tb - ta
             self.timing["actions_wait_s"] += time.monotonic() - tb
-            self.state = w.move_uavs(self.static, self.state,
-                                     waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area),
-                                     self.streams)
+            targets = waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area)
+            if self.mav is not None:
+                self.fly_by_mavlink(targets)
+            self.state = w.move_uavs(self.static, self.state, targets, self.streams)
             # The world does not depend on the queues, so in lock-step the twin runs the whole step and
             # the agents and cloud follow slot by slot; the only feedback, the actions, is awaited above.
             for _ in range(min(sps, self.spec.slots - slot)):
                 if self.opts.realtime:
-                    self.mail.wait(lambda: False, max(0.0, t0 + (slot + 1) * self.slot_period_s - time.monotonic()))
+                    self.sleep_until(t0 + (slot + 1) * self.slot_period_s)
                 tc = time.monotonic()
-                self.run_slot(step)
+                urgency = self.run_slot(step)
+                if self.mav is not None:
+                    if self.opts.realtime:
+                        self.mav.bank.set_urgency(urgency)
+                        self.mav.tick(self.sim_now_s())
+                    else:
+                        self.mav.slot_done((slot + 1) * self.scn.slot_s, urgency)
                 self.timing["slots_s"] += time.monotonic() - tc
                 slot += 1
             step += 1
             if step % 20 == 0:
-                publish_health(self.bus, {"slot": slot, "skipped_answers": self.skipped})
+                publish_health(self.bus, self.counters())
         # The agents' last observation (their final experience for the learner), then the books.
         self.publish_squares(step)
         self.state = w.flush(self.static, self.state, self.streams)
@@ -182,15 +249,46 @@ class Twin:
                            self.state.sensors.staleness.mean()))
         self.bus.publish(self.keys.done, done)
         log.info("twin timing over %d slots: %s", slot, {k: round(v, 2) for k, v in self.timing.items()})
-        publish_health(self.bus, {"slot": slot, "skipped_answers": self.skipped})
+        counters = self.counters()
+        if self.mav is not None:
+            log.info("MAVLink: %s", {k: v for k, v in counters.items() if k.startswith("mavlink_")})
+            rejected = self.mav.rejected()
+            if rejected:
+                log.warning("MAVLink: rejected setpoints/packets by reason: %s", rejected)
+        publish_health(self.bus, counters)
         return done
 
+    def fly_by_mavlink(self, targets: np.ndarray) -> None:
+        """The path step's waypoints (K, 2) are what the flight controllers must fly: hold the UAVs whose
+        agent is gone; lock-step: wait for the agents' setpoints."""
+        assert self.mav is not None
+        for i in np.flatnonzero(~self.live):
+            self.mav.hold(int(i))
+        if self.opts.realtime:
+            return
+        alt = w.altitudes_m(self.static, targets)
+        late = self.mav.await_targets(self.live_ids(), targets, alt)
+        if late:
+            log.warning("MAVLink: UAVs %s not flying their action's waypoint within %.1f s", late,
+                        self.mav.opts.setpoint_wait_s)
 
-def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> RunDone:
+
+def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus,
+               mavlink: TwinMavlinkOptions | None = None) -> RunDone:
     """Run the twin on an open bus: wait for the run's services, then the whole run."""
-    twin = Twin(scn, spec, opts, bus)
+    twin = Twin(scn, spec, opts, bus, mavlink)
+    try:
+        return _serve(twin, scn, spec, opts, bus)
+    finally:
+        if twin.mav is not None:
+            twin.mav.close()
+
+
+def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> RunDone:
     keys = bus.keys
     bus.subscribe(keys.uav("*", "action"))
+    if twin.mav is not None:
+        bus.subscribe(keys.uav("*", "telemetry"))
     bus.watch_liveliness()
     meta = run_meta(scn, spec, opts)
     queryable = serve_meta(bus, meta)

@@ -88,6 +88,13 @@ def add_timing_args(p: argparse.ArgumentParser) -> None:
                    help="lock-step: seconds a live participant may take to answer")
 
 
+def add_mavlink_key_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--mavlink-key", type=Path, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 raw bytes or 64 hex characters; make one with "
+                        "`python -m protocol.mavlink genkey FILE`): sign everything sent, reject unsigned or "
+                        "wrongly signed setpoints (default: no signing)")
+
+
 def service_options(args: argparse.Namespace) -> ServiceOptions:
     from uavmec.bus import Endpoints
 
@@ -129,14 +136,16 @@ def _service_setup(*, torch: bool = True) -> None:
 
 
 def cmd_twin(args: argparse.Namespace) -> int:
+    from twin.mavlink_endpoint import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
 
     _service_setup()
     scn = scenario_from_args(args)
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
+    mavlink = TwinMavlinkOptions(listen=args.mavlink, gcs=args.gcs, key_file=args.mavlink_key)
     opts, bus = _open_bus(args, "twin")
     with bus:
-        done = serve_twin(scn, spec, opts, bus)
+        done = serve_twin(scn, spec, opts, bus, mavlink)
         time.sleep(0.5)  # let the last samples leave before the session closes
     print(f"twin: {done.slots} slots, urgency {done.urgency:.2f}")
     return 0
@@ -154,12 +163,13 @@ def cmd_cloud(args: argparse.Namespace) -> int:
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
-    from agents.service import serve_agent
+    from agents.service import AgentMavlinkOptions, serve_agent
 
     _service_setup(torch=False)
+    mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key)
     opts, bus = _open_bus(args, f"agent-{args.id}")
     with bus:
-        serve_agent(args.id, opts, bus)
+        serve_agent(args.id, opts, bus, mavlink)
         time.sleep(0.3)
     return 0
 
@@ -180,7 +190,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         raise ValueError("--speed must be > 0")
     opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
                      realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
-                     answer_timeout_s=args.answer_timeout)
+                     answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
+                     mavlink_key=args.mavlink_key)
     summary = up(scenario_from_args(args), opts)
     print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
           f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
@@ -267,6 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
     upp.add_argument("--answer-timeout", type=float, default=120.0,
                      help="lock-step: seconds every service waits for an answer before going on without it")
+    upp.add_argument("--no-mavlink", action="store_true",
+                     help="agents do not fly through the twin's simulated flight controllers (Zenoh only)")
+    upp.add_argument("--gcs", metavar="udpout:HOST:PORT",
+                     help="send every vehicle's MAVLink to a ground station (QGroundControl, MAVProxy)")
+    add_mavlink_key_arg(upp)
     upp.add_argument("--record", type=Path, metavar="FILE",
                      help="record the run to this MCAP file (a `uavmec record` child; the run waits for it)")
     upp.set_defaults(func=cmd_up)
@@ -275,6 +291,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_args(tw)
     add_network_args(tw)
     add_timing_args(tw)
+    tw.add_argument("--mavlink", metavar="udp:HOST:PORT",
+                    help="run a simulated flight controller per UAV: vehicle k (= agent id + 1) listens on "
+                         "udp:HOST:BASE+k, or on the k-th port of udp:HOST:P1,...,PK")
+    tw.add_argument("--gcs", metavar="udpout:HOST:PORT",
+                    help="send every vehicle's MAVLink to a ground station (implies the flight controllers)")
+    add_mavlink_key_arg(tw)
     tw.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                     help="also wait for this service's liveliness before the run starts, e.g. recorder (repeatable)")
     tw.add_argument("--map-every", type=int, default=4, metavar="STEPS",
@@ -292,6 +314,10 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--id", type=int, required=True, help="UAV index k (0-based; MAVLink system id k+1)")
     add_network_args(ag)
     add_timing_args(ag)
+    ag.add_argument("--fc", metavar="udpout:HOST:PORT",
+                    help="the UAV's flight controller (the twin's vehicle port, a SITL or a real autopilot in "
+                         "guided mode; udpin:HOST:PORT to listen instead): send setpoints over MAVLink 2")
+    add_mavlink_key_arg(ag)
     ag.set_defaults(func=cmd_agent)
 
     ro = sub.add_parser("router", help="a Zenoh router (for docker-compose and multi-host runs)")

@@ -217,7 +217,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             # Let the services finish (the cloud saves its model) before stopping them.
             end = time.monotonic() + 60.0
             while any(c.proc.poll() is None for c in children) and time.monotonic() < end:
-                time.sleep(0.05)
+                mail.pump(0.05)  # the services' final Health reports (rejected inputs) arrive meanwhile
         finally:
             bar.close()
             stop_children(children)
