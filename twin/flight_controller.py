@@ -201,6 +201,14 @@ class SimulatedFlightController:
             self._home = (self._n, self._e, 0.0)
         self._target = _Target(self._n, self._e, self._d)
 
+    def fly_to(self, x_m: float, y_m: float, alt_m: float) -> None:
+        """Fly to a twin-given target (ground coordinates), as for an agent that does not speak MAVLink.
+
+        Not a MAVLink setpoint: not validated against the area, not counted in `setpoint_count`; the
+        echo shows it as a position-only target.
+        """
+        self._target = _Target(float(x_m), float(y_m), -float(alt_m))
+
     def hold(self) -> None:
         """Stop where the vehicle is (its agent is gone, a setpoint was bad, or the setpoint stream timed out)."""
         self._target = _Target(self._n, self._e, self._d)

@@ -424,6 +424,23 @@ class TwinMavlink:
     def hold(self, i: int) -> None:
         self.bank.hold(i)
 
+    def fly_step(self, live: Sequence[int], xy_m: np.ndarray, alt_m: np.ndarray, *, wait: bool) -> list[int]:
+        """A path step's waypoints xy_m (K, 2), alt_m (K,): what the controllers must fly.
+
+        UAVs not in `live` (their agent is gone) hold; live UAVs whose agent does not fly by MAVLink are
+        flown there by the twin itself (so a ground station still sees the run); with `wait` (lock-step)
+        the twin waits for the setpoints of the agents that do. Returns the UAVs still off target.
+        """
+        alive = set(live)
+        for i in range(len(self.bank)):
+            if i not in alive:
+                self.hold(i)
+        self.poll()
+        for i in alive:
+            if not self.on_mavlink(i):
+                self.bank[i].fly_to(float(xy_m[i, 0]), float(xy_m[i, 1]), float(alt_m[i]))
+        return self.await_targets(sorted(alive), xy_m, alt_m) if wait else []
+
     def rejected(self) -> dict[str, int]:
         """Rejected setpoints (and packets failing the signature check) by reason, over all vehicles."""
         out: dict[str, int] = {}

@@ -260,14 +260,10 @@ class Twin:
 
     def fly_by_mavlink(self, targets: np.ndarray) -> None:
         """The path step's waypoints (K, 2) are what the flight controllers must fly: hold the UAVs whose
-        agent is gone; lock-step: wait for the agents' setpoints."""
+        agent is gone, fly those whose agent has no MAVLink link; lock-step: wait for the others' setpoints."""
         assert self.mav is not None
-        for i in np.flatnonzero(~self.live):
-            self.mav.hold(int(i))
-        if self.opts.realtime:
-            return
-        alt = w.altitudes_m(self.static, targets)
-        late = self.mav.await_targets(self.live_ids(), targets, alt)
+        late = self.mav.fly_step(self.live_ids(), targets, w.altitudes_m(self.static, targets),
+                                 wait=not self.opts.realtime)
         if late:
             log.warning("MAVLink: UAVs %s not flying their action's waypoint within %.1f s", late,
                         self.mav.opts.setpoint_wait_s)

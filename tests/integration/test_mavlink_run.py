@@ -311,3 +311,53 @@ def test_signed_run_agrees_and_bad_setpoints_are_rejected_and_counted(tmp_path: 
         a = ast.literal_eval(m.group(1))
         assert a["mavlink_messages_in"] > 0 and a["mavlink_rejected_signature"] == 0  # signed telemetry verified
         assert a["fc_position_off"] == 0
+
+
+def test_twin_flight_step_over_udp() -> None:
+    """The twin's side alone, in-process over real UDP: one agent on MAVLink, one without, one gone."""
+    from agents.mavlink_link import FlightControllerLink
+    from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
+    from uavmec.config import Scenario
+
+    scn = Scenario().with_(fleet={"count": 3})
+    start = np.array([[100.0, 100.0], [200.0, 100.0], [300.0, 100.0]])
+    alt = np.array([80.0, 80.0, 80.0])
+    twin = TwinMavlink(scn, TwinMavlinkOptions(listen="udp:127.0.0.1:0", setpoint_wait_s=0.3), start, alt)
+    try:
+        with FlightControllerLink(1, ("127.0.0.1", twin.ports[1]), speed_m_s=3.2) as link:
+            link.tick()  # HEARTBEAT: agent 0 flies by MAVLink
+            twin.tick(0.0)
+            assert twin.on_mavlink(0) and not twin.on_mavlink(1)
+            target = start + np.array([[8.0, 0.0], [0.0, 8.0], [8.0, 8.0]])
+            link.goto(108.0, 100.0, 80.0)
+            assert twin.fly_step([0, 1], target, alt, wait=True) == []
+            assert twin.bank[0].target_m == pytest.approx((108.0, 100.0, 80.0))
+            assert twin.bank[1].target_m == pytest.approx((200.0, 108.0, 80.0))  # flown by the twin itself
+            assert twin.bank[2].target_m == pytest.approx((300.0, 100.0, 80.0))  # its agent is gone: holds
+            for t in range(1, 6):
+                twin.slot_done(0.5 * t, 1.0)
+            assert twin.bank.positions_m()[:2] == pytest.approx(np.array([[108.0, 100.0, 80.0], [200.0, 108.0, 80.0]]))
+            assert link.wait_for(lambda lk: lk.position_m is not None and abs(lk.position_m[0] - 108.0) < 1e-4, 2.0)
+
+            # A bad setpoint after the good one: rejected, counted, the vehicle holds; the step's wait
+            # then runs out (counted late and off target) until the agent's next setpoint.
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+                spoof = pm.new_mavlink(1, pm.COMP_COMPANION)
+                link.goto(116.0, 100.0, 80.0)
+                twin.poll()
+                tx.sendto(pm.encode(spoof, pm.setpoint_local_ned(1, 1, math.inf, 100.0, -80.0)),
+                          ("127.0.0.1", twin.ports[1]))
+                tx.sendto(pm.encode(spoof, pm.setpoint_local_ned(3, 1, 50.0, 50.0, -80.0)),
+                          ("127.0.0.1", twin.ports[1]))
+                target2 = target + np.array([[8.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+                assert twin.fly_step([0, 1], target2, alt, wait=True) == [0]
+            assert twin.bank[0].target_m == pytest.approx((108.0, 100.0, 80.0))  # held where it was
+            assert twin.refused() == {"mavlink_non_finite": 1, "mavlink_other_target": 1}
+            c = twin.counters()
+            assert c["mavlink_late_setpoints"] == 1 and c["mavlink_off_target"] == 1
+            assert c["mavlink_rejected_non_finite"] == 1 and c["mavlink_setpoints"] == 2
+            time.sleep(link.setpoint_period_s)
+            link.tick()  # the 4 Hz re-send repairs it
+            assert twin.await_targets([0], target2, alt, timeout_s=2.0) == []
+    finally:
+        twin.close()
