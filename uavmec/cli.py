@@ -224,9 +224,10 @@ def cmd_record(args: argparse.Namespace) -> int:
     opts = RecordOptions(out=args.out, split_size=parse_size(args.split_size) if args.split_size else None,
                          chunk_size=parse_size(args.chunk_size), flush_interval_s=args.flush_interval,
                          weights_every=args.weights_every, foxglove=not args.no_foxglove, linger_s=args.linger)
+    stop = _stop_on_signals()
     if not args.quiet:
         print(f"recording uavmec/{args.run_id}/** to {args.out}", flush=True)
-    stats = record(Keys(args.run_id), _endpoints_of(args), opts, _stop_on_signals())
+    stats = record(Keys(args.run_id), _endpoints_of(args), opts, stop)
     print(f"recorded {sum(stats.messages.values())} messages on {len(stats.messages)} topics, "
           f"{stats.bytes / 1e6:.2f} MB in {len(stats.paths)} file(s) -> {', '.join(map(str, stats.paths))}"
           + (f"; rejected {dict(stats.rejected)}" if stats.rejected else "")

@@ -359,6 +359,13 @@ class Recorder:
     # -- samples ---------------------------------------------------------------------------------
     def handle(self, s: Sample) -> None:
         """Validate one sample and write it (and what is derived from it); never raises on bad input."""
+        try:
+            self._handle(s)
+        except (ValueError, TypeError, KeyError, IndexError, OverflowError) as err:
+            # A sample that decodes yet trips a derived view must not end the recording of everything else.
+            self.reject("internal", f"{s.key}: {type(err).__name__}: {err}")
+
+    def _handle(self, s: Sample) -> None:
         if not s.key.startswith(self.keys.root + "/"):
             self.reject("foreign", f"{s.key} is not under {self.keys.root}")
             return

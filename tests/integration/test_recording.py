@@ -436,3 +436,28 @@ def test_split_size_rolls_self_contained_files(tmp_path: Path) -> None:
     # The recording's base name opens every part, in order.
     got = [decode(r.data, WorldSlot).slot for r in open_recording([out]).records() if r.topic == KEYS.world_slot]
     assert got == list(range(60))
+
+
+def test_record_command_finishes_its_file_on_sigterm(tmp_path: Path) -> None:
+    """`uavmec record` stopped by SIGTERM (docker stop, Ctrl-C is SIGINT) closes a complete, indexed file."""
+    from uavmec.launcher import stop_children
+
+    port = free_port()
+    path = tmp_path / "stopped.mcap"
+    procs = Services(tmp_path / "logs")
+    try:
+        child = procs.start("recorder", ["record", "--run-id", "idle", "--listen", f"tcp/127.0.0.1:{port}",
+                                         "--out", str(path)])
+        deadline = time.monotonic() + 60
+        while "recording uavmec/idle/**" not in procs.log("recorder") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        child.proc.send_signal(signal.SIGTERM)
+        assert child.proc.wait(30) == 0, procs.log("recorder")
+    finally:
+        stop_children(list(procs.children.values()))
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None  # footer and summary written
+        names = {m.name for m in reader.iter_metadata()}
+    assert {"uavmec.recorder", "uavmec.recording"} <= names
+    assert not open_recording([path]).truncated
