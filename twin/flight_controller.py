@@ -79,6 +79,10 @@ class TelemetryRates:
     """HOME_POSITION."""
 
 
+PARAM_SYSID = "SYSID_THISMAV"
+"""The one parameter the simulated controller reports (its system id), for ground stations' parameter fetch."""
+
+
 class Received(NamedTuple):
     """What `receive_bytes` made of a datagram."""
 
@@ -253,7 +257,27 @@ class SimulatedFlightController:
             return self._command(cmd, now_s)
         if t == "HEARTBEAT" and pm.source(msg) == (self.system_id, pm.COMP_COMPANION):
             self.last_companion_heartbeat_s = now_s
+            return []
+        if t in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "MISSION_REQUEST_LIST"):
+            # Ground stations (QGroundControl, MAVProxy) fetch parameters and the mission on connecting;
+            # a one-parameter table and an empty mission let them finish instead of retrying.
+            if not self._addressed(int(getattr(msg, "target_system", 0)), int(getattr(msg, "target_component", 0))):
+                return []
+            if t == "MISSION_REQUEST_LIST":
+                src_sys, src_comp = pm.source(msg)
+                return [mavlink2.MAVLink_mission_count_message(src_sys, src_comp, 0,
+                                                               int(getattr(msg, "mission_type", 0)))]
+            if t == "PARAM_REQUEST_READ":
+                raw: object = getattr(msg, "param_id", b"")
+                name = raw if isinstance(raw, str) else bytes(cast(bytes, raw)).decode("ascii", errors="replace")
+                if int(getattr(msg, "param_index", -1)) != 0 and name.rstrip("\x00") != PARAM_SYSID:
+                    return []  # an unknown parameter: autopilots stay silent
+            return [self._param_value()]
         return []
+
+    def _param_value(self) -> mavlink2.MAVLink_param_value_message:
+        return mavlink2.MAVLink_param_value_message(PARAM_SYSID.encode("ascii"), float(self.system_id),
+                                                    mavlink2.MAV_PARAM_TYPE_REAL32, 1, 0)
 
     def _addressed(self, target_system: int, target_component: int) -> bool:
         if target_system == self.system_id and target_component in (0, pm.COMP_AUTOPILOT):

@@ -272,3 +272,23 @@ def test_unsigned_controller_takes_plain_bytes_and_counts_garbage() -> None:
     assert fc.receive_bytes(pm.encode(_agent(None), _sp(120.0, 100.0, 80.0)), 0.0).accepted == 1
     assert fc.receive_bytes(b"\xfd\x20garbage-garbage", 0.0).accepted == 0
     assert fc.bad_packets >= 1 and fc.setpoint_count == 1
+
+
+def test_ground_station_parameter_and_mission_fetch_is_answered() -> None:
+    fc = _fc()
+    gcs = pm.new_mavlink(pm.GCS_SYSTEM_ID, 190)
+    sysid = fc.system_id
+
+    def ask(msg: pm.MAVLinkMessage) -> list[pm.MAVLinkMessage]:
+        return [m for data in fc.receive_bytes(pm.encode(gcs, msg), 0.0).replies
+                for m in pm.decode(pm.new_mavlink(1, 1), data).messages]
+
+    (pv,) = ask(pm.mavlink2.MAVLink_param_request_list_message(sysid, 0))
+    assert pm.msg_type(pv) == "PARAM_VALUE" and pv.param_count == 1 and pv.param_value == float(sysid)
+    (pv,) = ask(pm.mavlink2.MAVLink_param_request_read_message(sysid, 1, b"SYSID_THISMAV", -1))
+    assert pv.param_index == 0
+    assert ask(pm.mavlink2.MAVLink_param_request_read_message(sysid, 1, b"NO_SUCH_PARAM", -1)) == []
+    (mc,) = ask(pm.mavlink2.MAVLink_mission_request_list_message(sysid, 0))
+    assert pm.msg_type(mc) == "MISSION_COUNT" and mc.count == 0 and mc.target_system == pm.GCS_SYSTEM_ID
+    assert ask(pm.mavlink2.MAVLink_param_request_list_message(sysid + 1, 0)) == []  # another vehicle's
+    assert fc.ignored_other_target == 1
