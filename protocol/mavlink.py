@@ -706,9 +706,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="cmd", required=True)
     gen = sub.add_parser("genkey", help="write a random 32-byte MAVLink signing key as 64 hex characters")
     gen.add_argument("path")
+    gen.add_argument("--passphrase", help="derive the key as MAVProxy's `signing setup PASSPHRASE` does "
+                                          "(SHA-256), instead of drawing it at random")
     args = parser.parse_args(argv)
     if args.cmd == "genkey":
-        generate_key_file(args.path)
+        if args.passphrase is None:
+            generate_key_file(args.path)
+        else:
+            fd = os.open(args.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(key_from_passphrase(args.passphrase).hex() + "\n")
         print(f"wrote {args.path}")
     return 0
 

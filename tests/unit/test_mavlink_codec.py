@@ -273,6 +273,9 @@ def test_key_files(tmp_path: Path) -> None:
     assert pm.key_from_passphrase("secret") == hashlib.sha256(b"secret").digest()
     assert pm.main(["genkey", str(tmp_path / "cli.key")]) == 0
     assert len(pm.load_key(tmp_path / "cli.key")) == 32
+    assert pm.main(["genkey", str(tmp_path / "mavproxy.key"), "--passphrase", "secret"]) == 0
+    assert pm.load_key(tmp_path / "mavproxy.key") == pm.key_from_passphrase("secret")  # MAVProxy's `signing setup`
+    assert stat.S_IMODE((tmp_path / "mavproxy.key").stat().st_mode) == 0o600
 
 
 # ---- garbage ---------------------------------------------------------------------------------
