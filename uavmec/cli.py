@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import threading
@@ -78,6 +79,9 @@ def add_network_args(p: argparse.ArgumentParser, *, run_id_default: str | None =
     p.add_argument("--mode", choices=("auto", "peer", "client"), default="auto",
                    help="Zenoh session mode; auto: peer when --listen is given, else client (routed by the "
                         "router or peer it connects to)")
+    p.add_argument("--zenoh-config", type=Path, metavar="FILE",
+                   help="JSON merged into the Zenoh session configuration (e.g. the secure profile's "
+                        "credentials: OUT/secure/<service>.json)")
 
 
 def add_timing_args(p: argparse.ArgumentParser) -> None:
@@ -96,13 +100,9 @@ def add_mavlink_key_arg(p: argparse.ArgumentParser) -> None:
 
 
 def service_options(args: argparse.Namespace) -> ServiceOptions:
-    from uavmec.bus import Endpoints
-
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
-    mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
-    return ServiceOptions(run_id=args.run_id, endpoints=Endpoints(mode=mode, listen=tuple(args.listen),
-                                                                   connect=tuple(args.connect)),
+    return ServiceOptions(run_id=args.run_id, endpoints=_endpoints_of(args),
                           realtime=args.realtime, speed=args.speed, join_timeout_s=args.join_timeout,
                           answer_timeout_s=args.answer_timeout, wait_for=tuple(getattr(args, "wait_for", ())),
                           map_every=getattr(args, "map_every", 4))
@@ -191,7 +191,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
                      realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
-                     mavlink_key=args.mavlink_key)
+                     mavlink_key=args.mavlink_key, secure=args.secure)
     summary = up(scenario_from_args(args), opts)
     print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
           f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
@@ -203,7 +203,8 @@ def _endpoints_of(args: argparse.Namespace) -> Endpoints:
     from uavmec.bus import Endpoints
 
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
-    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect))
+    extra = json.loads(args.zenoh_config.read_text()) if getattr(args, "zenoh_config", None) else {}
+    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra)
 
 
 def _stop_on_signals() -> threading.Event:
@@ -263,6 +264,18 @@ def cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_paper(args: argparse.Namespace) -> int:
+    from uavmec.paper.run import run_paper
+
+    t0 = time.perf_counter()
+    claims = run_paper(args.figure, args.out, quick=args.quick, workers=args.workers, gamma_runs=args.gamma_runs,
+                       progress=not args.quiet)
+    held = sum(c["holds"] for c in claims)
+    print(f"{held}/{len(claims)} claims hold ({', '.join(c['id'] for c in claims if not c['holds']) or 'none fail'}"
+          f" fail) in {time.perf_counter() - t0:.0f} s -> {args.out}/REPORT.md")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uavmec", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -279,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
     upp.add_argument("--answer-timeout", type=float, default=120.0,
                      help="lock-step: seconds every service waits for an answer before going on without it")
+    upp.add_argument("--secure", action="store_true",
+                     help="secure profile: a router with user/password authentication and access control "
+                          "(each service may publish only its own keys), MAVLink signing on; files in OUT/secure")
     upp.add_argument("--no-mavlink", action="store_true",
                      help="agents do not fly through the twin's simulated flight controllers (Zenoh only)")
     upp.add_argument("--gcs", metavar="udpout:HOST:PORT",
@@ -357,6 +373,15 @@ def build_parser() -> argparse.ArgumentParser:
     rpt.add_argument("--out", type=Path, required=True, help="output directory")
     rpt.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
     rpt.set_defaults(func=cmd_report)
+
+    pap = sub.add_parser("paper", help="the paper's figures (Figs. 4-7), claims C1-C19 and REPORT.md")
+    pap.add_argument("figure", choices=("coverage", "alpha", "gamma", "buffer", "power", "all"))
+    pap.add_argument("--out", type=Path, required=True, help="output directory")
+    pap.add_argument("--quick", action="store_true", help="reduced horizons and runs (same code paths), ~2 min")
+    pap.add_argument("--workers", type=int, help="worker processes (default: all cores)")
+    pap.add_argument("--gamma-runs", type=int, help="Fig. 5 Monte Carlo runs per point (default 12; quick 2)")
+    pap.add_argument("--quiet", action="store_true", help="no progress bar")
+    pap.set_defaults(func=cmd_paper)
 
     sc = sub.add_parser("schema", help="message schemas")
     scs = sc.add_subparsers(dest="schema_cmd", required=True)

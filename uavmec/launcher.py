@@ -9,6 +9,7 @@ others connect to it and find each other (gossip); `--connect` joins an existing
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import shutil
@@ -19,6 +20,7 @@ import time
 import uuid
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from collections.abc import Iterator
 from typing import IO, Any
 
 from tqdm import tqdm
@@ -31,6 +33,7 @@ from uavmec.engine import RunOptions
 from uavmec.mailbox import Mailbox, Route
 from uavmec.monitor import RunAssembler
 from uavmec.runlog import summarize, write_outputs
+from uavmec.secure import OBSERVER, Profile, write_profile
 
 log = logging.getLogger("uavmec.up")
 
@@ -58,6 +61,9 @@ class UpOptions:
     """MAVLink 2 signing key file for the twin and every agent."""
     agent_args: tuple[tuple[str, ...], ...] = ()
     """more arguments for agent i alone (agent_args[i]), e.g. its flight controller's address."""
+    secure: bool = False
+    """the secure profile (uavmec.secure): a router with authentication and access control on
+    loopback, every service a client with its own credentials, MAVLink signing on."""
 
 
 def uavmec_command() -> list[str]:
@@ -137,6 +143,32 @@ def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
         ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub] for _ in range(n)]
 
 
+def _start(name: str, argv: list[str], out: Path, env: dict[str, str]) -> Child:
+    f = open(out / "logs" / f"{name}.log", "wb")  # closed in stop_children
+    proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                            preexec_fn=_die_with_parent)
+    return Child(name, argv[1:], proc, f)
+
+
+@contextlib.contextmanager
+def _stopping_on_error(children: list[Child]) -> Iterator[None]:
+    try:
+        yield
+    except BaseException:
+        stop_children(children)
+        raise
+
+
+def _secure(opts: UpOptions, k: int) -> tuple[UpOptions, dict[str, list[str]]]:
+    """The secure profile's files (OUT/secure), the router to start first, and the options that use them."""
+    if not opts.secure:
+        return opts, {}
+    profile = write_profile(opts.out / "secure", k)
+    locator = f"tcp/127.0.0.1:{free_port()}"
+    router = ["router", "--listen", locator, "--config-json", str(profile.router_config)]
+    return replace(opts, connect=(locator,), mavlink_key=opts.mavlink_key or profile.mavlink_key), {"router": router}
+
+
 def _die_with_parent() -> None:
     """In the child, before exec: get SIGTERM when the launcher dies (Linux), so no service outlives it."""
     try:
@@ -174,14 +206,24 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     scn_path = out / "scenario.toml"
     save_scenario(scn, scn_path)
     k = scn.fleet.count
+    opts, first = _secure(opts, k)
     opts = with_mavlink(opts, k)
     mine, endpoint_args = _endpoints(opts, k + 2 + (opts.record is not None))
+    if opts.secure:
+        profile = Profile(out / "secure")
+        users = ["twin", "cloud", *(agent_service(i) for i in range(k)), OBSERVER]
+        endpoint_args = [[*a, "--zenoh-config", str(profile.client_config(u))] for a, u in zip(endpoint_args, users,
+                                                                                                strict=False)]
+        mine = replace(mine, mode="client", extra=profile.client_extra(OBSERVER))
     from protocol.keys import Keys
 
     keys = Keys(opts.run_id)
     t0 = time.perf_counter()
-    children: list[Child] = []
-    with Bus(keys, mine, "launcher") as bus:
+    cmd = uavmec_command()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # The secure profile's router first: a client session (this one) opens only once it is up.
+    children: list[Child] = [_start(name, [*cmd, *argv], out, env) for name, argv in first.items()]
+    with _stopping_on_error(children), Bus(keys, mine, "launcher") as bus:
         mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "uav/*/telemetry": Route(AgentTelemetry, "slot"),
                              "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None),
                              **{f"health/{s}": Route(Health, None) for s in service_names(k)}}, k)
@@ -197,14 +239,9 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
         mail.on_message = on_message
         for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.done, keys.urgency_map, keys.health_all):
             bus.subscribe(key)
-        cmd = uavmec_command()
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         try:
             for name, argv in service_commands(opts, scn_path, k, endpoint_args).items():
-                f = open(out / "logs" / f"{name}.log", "wb")  # closed in stop_children
-                proc = subprocess.Popen([*cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env,
-                                        start_new_session=True, preexec_fn=_die_with_parent)
-                children.append(Child(name, argv, proc, f))
+                children.append(_start(name, [*cmd, *argv], out, env))
             deadline = time.monotonic() + opts.timeout_s
             while not asm.complete():
                 mail.pump(0.1)
@@ -216,7 +253,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
                     raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s")
             # Let the services finish (the cloud saves its model) before stopping them.
             end = time.monotonic() + 60.0
-            while any(c.proc.poll() is None for c in children) and time.monotonic() < end:
+            while any(c.proc.poll() is None for c in children if c.name not in first) and time.monotonic() < end:
                 mail.pump(0.05)  # the services' final Health reports (rejected inputs) arrive meanwhile
         finally:
             bar.close()
