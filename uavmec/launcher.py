@@ -266,6 +266,9 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             "runtime": "distributed", "mode": "realtime" if opts.realtime else "lockstep", "run_id": opts.run_id}
     summary = summarize(lg, books, meta, wall)
     summary["rejected_inputs"] = asm.rejected_inputs()
+    cloud = asm.health.get("cloud")
+    if cloud is not None and "grad_steps" in cloud.counters:  # as `uavmec sim` reports it
+        summary["train_steps"] = cloud.counters["grad_steps"]
     grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
     import numpy as np
 

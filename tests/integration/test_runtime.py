@@ -58,6 +58,7 @@ def test_up_lockstep_agrees_with_sim(tmp_path: Path) -> None:
     _same_run(tmp_path / "sim", tmp_path / "up")
     summary = json.loads((tmp_path / "up" / "summary.json").read_text())
     assert summary["rejected_inputs"] == {}, summary["rejected_inputs"]
+    assert summary["train_steps"] == json.loads((tmp_path / "sim" / "summary.json").read_text())["train_steps"] > 0
 
 
 def _wait_for_text(services: Services, name: str, text: str, timeout_s: float) -> None:
