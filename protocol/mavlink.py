@@ -542,8 +542,11 @@ _SENSORS_PRESENT = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_ST
                     | mavlink2.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
                     | mavlink2.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                     | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY
-                    | mavlink2.MAV_SYS_STATUS_AHRS | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
+                    | mavlink2.MAV_SYS_STATUS_AHRS | mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+                    | mavlink2.MAV_SYS_STATUS_GEOFENCE)
 # PREARM_CHECK healthy = "armable" to ground stations (MAVSDK's Health.is_armable, QGC's "Ready to fly").
+# GEOFENCE: the area is one (out-of-area setpoints are rejected); healthy = no breach (MAVProxy's fence module
+# announces "fence breach" when the bit is missing from the health word).
 
 
 def sys_status(voltage_v: float, current_a: float, remaining_pct: int, *, load_permille: int = 0,

@@ -43,7 +43,9 @@ AutopilotFlavour = Literal["generic", "px4", "ardupilot"]
 
 _AUTOPILOT: dict[str, tuple[int, int]] = {
     # flavour: (MAV_AUTOPILOT, custom_mode reported while flying guided)
-    "generic": (mavlink2.MAV_AUTOPILOT_GENERIC, 0),
+    # A generic autopilot has no custom-mode table; MAVProxy/mavutil read a generic quadrotor's custom_mode
+    # with ArduCopter's, where 4 is GUIDED (0 would show as STABILIZE).
+    "generic": (mavlink2.MAV_AUTOPILOT_GENERIC, pm.ARDUPILOT_COPTER_GUIDED),
     "px4": (mavlink2.MAV_AUTOPILOT_PX4, pm.PX4_CUSTOM_MODE_OFFBOARD),
     "ardupilot": (mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, pm.ARDUPILOT_COPTER_GUIDED),
 }

@@ -137,6 +137,7 @@ def test_sys_status_and_battery_status_round_trip() -> None:
     sysm = _roundtrip(pm.sys_status(22.2, 0.0, 100))
     assert sysm.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_SENSOR_GPS
     assert sysm.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+    assert sysm.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_GEOFENCE
 
 
 def test_named_value_float_round_trip() -> None:
