@@ -217,3 +217,21 @@ def test_address_parsing() -> None:
     with pytest.raises(ValueError):
         FlightControllerLink(1, "127.0.0.1:1", setpoint_rate_hz=1.0)
     assert math.isfinite(pm.path_speed_m_s(8.0, 5, 0.5))
+
+
+def test_vehicle_port_specs_and_free_ports() -> None:
+    from twin.mavlink_endpoint import VehiclePorts, free_udp_ports, parse_vehicle_ports
+
+    assert parse_vehicle_ports("udp:127.0.0.1:14540", 3) == VehiclePorts("127.0.0.1", 14540, None)
+    assert parse_vehicle_ports("0.0.0.0:0", 3) == VehiclePorts("0.0.0.0", 0, None)
+    assert parse_vehicle_ports("udpin:127.0.0.1:5001,5003,5002", 3) == VehiclePorts("127.0.0.1", 0,
+                                                                                      {1: 5001, 2: 5003, 3: 5002})
+    for bad in ("udp:127.0.0.1:1,2", "udp:127.0.0.1:1,1,2", "udp:127.0.0.1:0,1,2", "127.0.0.1", "udp:h:65534",
+                "udp:h:x"):
+        with pytest.raises(ValueError):
+            parse_vehicle_ports(bad, 3)
+    ports = free_udp_ports(4)
+    assert len(set(ports)) == 4
+    bank = FlightControllerBank.create(4)
+    with MavlinkEndpoint(bank, ports=dict(enumerate(ports, start=1))) as ep:
+        assert ep.ports == dict(enumerate(ports, start=1))
