@@ -24,7 +24,7 @@ from protocol.keys import agent_service
 from protocol.messages import AgentTelemetry, Allocation, Experience, PolicyReady, RunMeta, WorldSlot
 from uavmec.bus import Bus
 from uavmec.config import Scenario
-from uavmec.engine import Transition, allocator_for, learn_step, make_learner
+from uavmec.engine import Transition, allocate_live, allocator_for, learn_step, make_learner
 from uavmec.mailbox import Mailbox, Route
 from uavmec.service import ServiceOptions, fetch_meta, publish_health, scenario_of
 
@@ -179,7 +179,8 @@ class Cloud:
         live = np.array(world.live, dtype=bool)
         tb = time.monotonic()
         self.timing["alloc_wait_s"] += tb - ta
-        a = self.alloc(self.queue.copy(), np.array(world.gain))
+        # Only UAVs whose agent is up share the band: a crashed agent's UAV gets none of it.
+        a = allocate_live(self.alloc, self.queue.copy(), np.array(world.gain), live)
         self.bus.publish(self.keys.alloc, Allocation(
             slot=slot, scheme=self.meta.alloc, f_hz=[float(v) for v in a.f_hz],
             p_w=[float(v) for v in a.p_w], share=[float(v) for v in a.share],

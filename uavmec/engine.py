@@ -88,13 +88,28 @@ def allocator_for(scn: Scenario, name: str) -> Callable[[FloatArray, FloatArray]
     """(Q, Gamma) -> Allocation with the scenario's parameters and w_k = 1/K."""
     fn = ALLOCATORS[name]
     k = scn.fleet.count
-    weights = np.full(k, 1.0 / k)
 
     def alloc(queue_bits: FloatArray, gain: FloatArray) -> Allocation:
+        weights = np.full(len(queue_bits), 1.0 / k)  # w_k = 1/K also when only some UAVs take part
         return fn(queue_bits, gain, scn.lyapunov.V, weights=weights, compute=scn.compute, radio=scn.radio,
                   slot_s=scn.slot_s, control=scn.lyapunov)
 
     return alloc
+
+
+def allocate_live(alloc: Callable[[FloatArray, FloatArray], Allocation], queue_bits: FloatArray,
+                  gain: FloatArray, live: NDArray[np.bool_]) -> Allocation:
+    """The slot's allocation among the live UAVs only (they share the whole band); nothing for the others."""
+    if live.all():
+        return alloc(queue_bits, gain)
+    k = len(queue_bits)
+    f, p, a = np.zeros(k), np.zeros(k), np.zeros(k)
+    idx = np.flatnonzero(live)
+    if idx.size == 0:
+        return Allocation(f, p, a, 0.0, 0, 0.0)
+    sub = alloc(queue_bits[idx], gain[idx])
+    f[idx], p[idx], a[idx] = sub.f_hz, sub.p_w, sub.share
+    return Allocation(f, p, a, sub.objective, sub.rounds, sub.mu)
 
 
 class Transition(NamedTuple):

@@ -85,3 +85,24 @@ def test_bad_invocations_are_clear_errors(tmp_path: Path, capsys: pytest.Capture
     bad.write_text("[sensors]\nrate_min_bits = -1\n")
     assert main(["sim", "--slots", "5", "--config", str(bad), "--out", str(tmp_path / "z"), "--quiet"]) == 2
     assert "rate_min_bits" in capsys.readouterr().err
+
+
+def test_allocation_among_live_uavs_only() -> None:
+    from cloud.lyapunov import allocate
+    from uavmec.engine import allocate_live, allocator_for
+
+    scn = Scenario()
+    alloc = allocator_for(scn, "lyapunov")
+    rng = np.random.default_rng(3)
+    q, g = rng.uniform(1e4, 1e6, 9), 10 ** rng.uniform(-9, -6, 9)
+    live = np.array([1, 1, 0, 1, 0, 1, 1, 1, 1], dtype=bool)
+    a = allocate_live(alloc, q, g, live)
+    assert (a.f_hz[~live] == 0).all() and (a.p_w[~live] == 0).all() and (a.share[~live] == 0).all()
+    ref = allocate(q[live], g[live], scn.lyapunov.V, weights=np.full(7, 1 / 9))
+    np.testing.assert_allclose(a.share[live], ref.share, rtol=1e-12)
+    np.testing.assert_allclose(a.f_hz[live], ref.f_hz, rtol=1e-12)
+    full = allocate_live(alloc, q, g, np.ones(9, dtype=bool))
+    np.testing.assert_array_equal(full.share, alloc(q, g).share)
+    # the survivors take the band the others left: none gets less than with everyone up
+    assert a.share.sum() <= 1 + 1e-12 and (a.share[live] >= full.share[live] - 1e-12).all()
+    assert allocate_live(alloc, q, g, np.zeros(9, dtype=bool)).share.sum() == 0
