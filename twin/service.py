@@ -285,6 +285,12 @@ def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: 
     bus.subscribe(keys.uav("*", "action"))
     if twin.mav is not None:
         bus.subscribe(keys.uav("*", "telemetry"))
+    # The twin holds the world (sensor buffers, positions, random streams) and is not checkpointed:
+    # one that restarts cannot resume its run, so it refuses to join one already under way.
+    joined = sorted(n for n in bus.present() if n in ("twin", "cloud") or n.startswith("agent-"))
+    if joined:
+        raise ServiceError(f"run {opts.run_id!r} is already under way ({', '.join(joined)} joined it): a twin "
+                           "cannot resume a run; start a new one with another --run-id")
     bus.watch_liveliness()
     meta = run_meta(scn, spec, opts)
     queryable = serve_meta(bus, meta)

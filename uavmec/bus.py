@@ -215,6 +215,15 @@ class Bus:
         self._subscribers.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_token,
                                                                                history=True))
 
+    def present(self, timeout_s: float = 2.0) -> set[str]:
+        """The services whose liveliness tokens exist now (asked of the network, not the watch)."""
+        prefix = self.keys.root + "/alive/"
+        names = set()
+        for reply in self.session.liveliness().get(self.keys.alive_all, timeout=timeout_s):
+            if reply.ok is not None:
+                names.add(str(reply.ok.key_expr)[len(prefix):])
+        return names
+
     def live(self) -> set[str]:
         with self._live_lock:
             return set(self._live)
