@@ -139,7 +139,7 @@ def cmd_twin(args: argparse.Namespace) -> int:
     from twin.mavlink_endpoint import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
 
-    _service_setup()
+    _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
     mavlink = TwinMavlinkOptions(listen=args.mavlink, gcs=args.gcs, key_file=args.mavlink_key)

@@ -54,9 +54,10 @@ def _up_argv(out: Path, uavs: int, slots: int, *extra: str) -> list[str]:
 
 
 def _sim(out: Path, uavs: int, slots: int, *extra: str) -> None:
-    subprocess.run([*uavmec_command(), "sim", "--uavs", str(uavs), "--slots", str(slots), "--out", str(out),
-                    "--no-pictures", "--quiet", *extra], check=True, cwd=REPO, env=_env(), timeout=120,
-                   capture_output=True)
+    from uavmec.cli import main  # in this process: its imports are paid already
+
+    assert main(["sim", "--uavs", str(uavs), "--slots", str(slots), "--out", str(out), "--no-pictures", "--quiet",
+                 *extra]) == 0
 
 
 def _rows(out: Path) -> list[dict[str, str]]:
