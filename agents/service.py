@@ -32,9 +32,10 @@ from agents.pilot import Choice, PolicyName, agent_streams, decide, observation_
 from agents.policy import RAW_FORMAT, ActingNet, Policy, param_shapes
 from cloud.lyapunov import optimal_frequency
 from protocol import mavlink as pm
-from protocol.codec import ProtocolError, decode_weights
+from protocol.codec import ProtocolError, decode, decode_weights
 from protocol.keys import agent_service
 from protocol.messages import (
+    QueueHandover,
     AgentAction,
     AgentTelemetry,
     Allocation,
@@ -51,7 +52,7 @@ from twin.terrain import TerrainMap, altitude_at, make_terrain
 from uavmec.bus import Bus
 from uavmec.config import Scenario
 from uavmec.mailbox import Mailbox, Route
-from uavmec.service import ServiceOptions, fetch_meta, publish_health, scenario_of
+from uavmec.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
 from uavmec.streams import Stream, rng
 
 log = logging.getLogger("uavmec.agent")
@@ -216,7 +217,7 @@ class Agent:
     def path_step(self, step: int) -> bool:
         """Observe, decide and announce (the previous experience went out when o(step) was known);
         False if the run ended."""
-        if not self.wait_for(lambda: self.sensed(step) is not None, f"square of step {step}", self._timeout()):
+        if not self.wait_for(lambda: self.sensed(step) is not None, f"square of step {step}", self._twin_timeout()):
             return "twin/done" not in self.mail.latest  # the twin ended the run: stop; else go on waiting
         seen = self.sensed(step)
         assert seen is not None
@@ -284,7 +285,7 @@ class Agent:
     # -- one slot --------------------------------------------------------------------------------
     def serve_slot(self, slot: int) -> None:
         if not self.wait_for(lambda: self.mail.get("uav/*/collect", slot, self.k) is not None,
-                             f"collection of slot {slot}", self._timeout()):
+                             f"collection of slot {slot}", self._twin_timeout()):
             return
         col: Collection = self.mail.take("uav/*/collect", slot, self.k)
         budget = self._timeout() if not self.opts.realtime else 0.8 * self.scn.slot_s / self.opts.speed
@@ -312,12 +313,44 @@ class Agent:
         self.mail.done_with("uav/*/collect", slot)
         self.mail.done_with("cloud/alloc", slot)
 
+    def _twin_timeout(self) -> float:
+        """The twin's squares and collections always come (it is the clock, and never skips one): an
+        agent that is behind, or joined before the run began, waits for them even in real time; a
+        collection not served would lose its bits."""
+        return self.opts.answer_timeout_s if not self.opts.realtime else self.opts.join_timeout_s
+
     def _timeout(self) -> float:
         return self.opts.answer_timeout_s if not self.opts.realtime else 5.0 * self.scn.slot_s / self.opts.speed + 1.0
 
-    def run(self) -> None:
+    def take_handover(self) -> int:
+        """Ask the twin for this UAV's queue and first slot: 0 and 0 in a fresh run; for an agent that
+        restarts, the queue its predecessor held and the next slot (no bit is lost). One query: the
+        twin hands the bits over when it answers."""
+        for reply in self.bus.session.get(self.keys.uav(self.k, "handover"), timeout=self.opts.join_timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                h = decode(reply.ok.payload.to_bytes(), QueueHandover)
+            except ProtocolError as err:
+                self.bus.reject(err.kind, f"handover: {err}")
+                continue
+            self.queue[0] = h.queue_bits
+            return h.slot
+        raise ServiceError(f"agent {self.k}: the twin did not answer the queue handover")
+
+    def run(self, slot: int = 0) -> None:
+        """Fly from `slot` (the handover's) to the run's end."""
         sps = self.scn.fleet.slots_per_step
-        slot = step = 0
+        step = -(-slot // sps)
+        if slot > 0:
+            log.warning("agent %d joins its run under way at slot %d with %d bits", self.k, slot, self.queue[0])
+            self.mail.done_with("uav/*/square", step - 1)
+            self.mail.done_with("uav/*/collect", slot - 1)
+            self.mail.done_with("cloud/alloc", slot - 1)
+            self.mail.done_with("cloud/policy", step - 1)
+        while slot < min(step * sps, self.meta.slots):  # the rest of a step under way: hover
+            self.serve_slot(slot)
+            slot += 1
         while slot < self.meta.slots:
             if not self.path_step(step):
                 break
@@ -360,11 +393,13 @@ def serve_agent(k: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOpt
             log.info("agent %d: flight controller %s (system %d) from %s%s", k, mavlink.fc if mavlink else "",
                      link.k, link.local_address, ", signed" if link.mav.signing.sign_outgoing else "")
         agent = Agent(k, scn, meta, opts, bus, link)
+        # Before the liveliness token: in a fresh run the twin waits for every token, so this is slot 0.
+        start = agent.take_handover()
         bus.announce(agent_service(k))
         if agent.net is not None:
             agent.fetch_weights()
         t0 = time.monotonic()
-        agent.run()
+        agent.run(start)
         log.info("agent %d done in %.1f s", k, time.monotonic() - t0)
     finally:
         if link is not None:

@@ -132,7 +132,7 @@ class Keys:
         return "/".join(parts)
 
 
-UAV_TOPICS = ("collect", "square", "pose", "action", "telemetry", "experience")
+UAV_TOPICS = ("collect", "square", "pose", "action", "telemetry", "experience", "handover")
 
 
 def agent_service(k: int) -> str:

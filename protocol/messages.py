@@ -185,6 +185,15 @@ class SensorSquare(Message, frozen=True, kw_only=True):
         return out
 
 
+class QueueHandover(Message, frozen=True, kw_only=True):
+    """The twin's answer to an agent that (re)starts: the bits its UAV holds (the queue it last
+    reported plus what was delivered to it since) and the first slot it serves. A fresh run: 0, 0."""
+
+    uav_id: UavId
+    slot: Slot
+    queue_bits: NonNegInt
+
+
 class UavPose(Message, frozen=True, kw_only=True):
     """Flight-controller state of UAV `uav_id` (what MAVLink telemetry says, on Zenoh)."""
 
@@ -340,5 +349,5 @@ class Health(Message, frozen=True, kw_only=True):
 
 JSON_MESSAGES: tuple[type[Message], ...] = (RunMeta, WorldSlot, RunDone, Collection, SensorSquare, UavPose, UrgencyMap,
                                             AgentAction, AgentTelemetry, Experience, Allocation, PolicyReady,
-                                            WeightsHeader, Health)
+                                            WeightsHeader, Health, QueueHandover)
 """Every JSON message type (one schema file each)."""

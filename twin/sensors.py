@@ -86,11 +86,13 @@ def empty_state(field: SensorField) -> SensorState:
     return SensorState(np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.float64), np.zeros(n, dtype=np.int64))
 
 
-def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.random.Generator) -> Coverage:
+def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.random.Generator,
+          active: NDArray[np.bool_] | None = None) -> Coverage:
     """Each sensor within `radius_m` of a UAV goes to its nearest one; exact ties are broken at random.
 
     Only sensors in each UAV's bounding square are examined (spatial index). One random priority per
-    UAV is drawn per call, so the stream's use does not depend on the geometry.
+    UAV is drawn per call, so the stream's use does not depend on the geometry. UAVs outside `active`
+    (their agent is down) cover nothing: their sensors keep their data.
     """
     xy = np.asarray(uav_xy, dtype=np.float64)
     priority = rng.permutation(xy.shape[0])
@@ -98,6 +100,8 @@ def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.rando
                              xy[:, 1] - radius_m, np.nextafter(xy[:, 1] + radius_m, np.inf))
     d2 = (field.x_m[hits.point] - xy[hits.rect, 0]) ** 2 + (field.y_m[hits.point] - xy[hits.rect, 1]) ** 2
     inside = d2 <= radius_m * radius_m
+    if active is not None:
+        inside &= np.asarray(active, dtype=bool)[hits.rect]
     idx, uav, d2 = hits.point[inside], hits.rect[inside], d2[inside]
     n = field.x_m.size
     best = np.full(n, np.inf)

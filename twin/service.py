@@ -17,17 +17,21 @@ the loop changes no result; disagreements (late or rejected setpoints) are count
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 
 from agents.pilot import PolicyName, needs_square
+from protocol.codec import encode
 from protocol.keys import agent_service
 from protocol.messages import (
     AgentAction,
     AgentTelemetry,
     Collection,
+    QueueHandover,
     RunDone,
     RunMeta,
     SensorSquare,
@@ -37,6 +41,7 @@ from protocol.messages import (
 )
 from twin import world as w
 from twin.channel import cloud_distance_m
+from twin.ledger import QueueLedger
 from twin.kinematics import HOVER, waypoints
 from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
 from uavmec import __version__
@@ -74,10 +79,14 @@ class Twin:
         self.scn, self.spec, self.opts, self.bus = scn, spec, opts, bus
         self.k = scn.fleet.count
         self.keys = bus.keys
-        routes = {"uav/*/action": Route(AgentAction, "step")}
-        if mavlink is not None and mavlink.enabled:
-            routes["uav/*/telemetry"] = Route(AgentTelemetry, None)  # power and queue for the FC telemetry
+        # telemetry: queues for the ledger, power and queue for the flight controllers' telemetry
+        routes = {"uav/*/action": Route(AgentAction, "step"), "uav/*/telemetry": Route(AgentTelemetry, None)}
         self.mail = Mailbox(bus, routes, self.k)
+        self.mail.on_message = self._on_message
+        self.ledger = QueueLedger(self.k)
+        self.restored_bits = 0
+        self.rejoins = 0
+        self.ledger_lock = threading.Lock()  # the handover queryable answers from a Zenoh thread
         self.static, self.state, self.streams = w.make_world(scn)
         self.live = np.ones(self.k, dtype=bool)
         self.slot_period_s = scn.slot_s / opts.speed
@@ -88,13 +97,15 @@ class Twin:
         if mavlink is not None and mavlink.enabled:
             xy = self.state.uav_xy
             self.mav = TwinMavlink(scn, mavlink, xy, w.altitudes_m(self.static, xy))
-            self.mail.on_message = self._on_message
             log.info("MAVLink: vehicles %s on %s%s%s", self.mav.ports, self.mav.endpoint.host,
                      f", ground station {mavlink.gcs}" if mavlink.gcs else "", ", signed" if self.mav.signed else "")
 
     def _on_message(self, topic: str, msg: object) -> None:
-        if topic == "uav/*/telemetry" and self.mav is not None and isinstance(msg, AgentTelemetry):
-            self.mav.on_agent(msg.uav_id, msg.power_w, msg.queue_bits)
+        if topic == "uav/*/telemetry" and isinstance(msg, AgentTelemetry):
+            with self.ledger_lock:
+                self.ledger.reported(msg.uav_id, msg.slot, msg.queue_bits)
+            if self.mav is not None:
+                self.mav.on_agent(msg.uav_id, msg.power_w, msg.queue_bits)
 
     def sim_now_s(self) -> float:
         """Real time: simulated seconds since the run began."""
@@ -118,7 +129,8 @@ class Twin:
 
     def counters(self) -> dict[str, int]:
         """Health counters; refused MAVLink input also goes into the bus's rejected counts (Health.rejected)."""
-        c = {"slot": int(self.state.slot), "skipped_answers": self.skipped}
+        c = {"slot": int(self.state.slot), "skipped_answers": self.skipped, "restored_bits": self.restored_bits,
+             "agent_rejoins": self.rejoins}
         if self.mav is not None:
             c.update(self.mav.counters())
             for kind, n in self.mav.refused().items():
@@ -128,12 +140,39 @@ class Twin:
                     self.bus.rejected[kind] = n
         return c
 
+    def handover(self, k: int) -> QueueHandover:
+        """For agent k starting (again): the bits it holds and the first slot it serves. The twin
+        hands over the queue its crashed predecessor held, so no bit is lost."""
+        with self.ledger_lock:
+            bits = self.ledger.restore(k)
+            slot = int(self.state.slot)
+        self.restored_bits += bits
+        if slot > 0:
+            self.rejoins += 1
+            log.warning("agent %d (re)joins at slot %d: %d bits of its queue handed over", k, slot, bits)
+        return QueueHandover(uav_id=k, slot=slot, queue_bits=bits)
+
+    def serve_handover(self) -> object:
+        def on_query(query: zenoh.Query) -> None:
+            k = self.keys.uav_of(str(query.key_expr))
+            if k is None or k >= self.k:
+                self.bus.reject("unknown_uav", f"handover query {query.key_expr}")
+                return
+            query.reply(self.keys.uav(k, "handover"), encode(self.handover(k)))
+
+        return self.bus.session.declare_queryable(self.keys.uav("*", "handover"), on_query)
+
     def agents(self) -> list[str]:
         return [agent_service(i) for i in range(self.k)]
 
     def refresh_live(self) -> None:
         alive = self.bus.live()
-        self.live = np.array([agent_service(i) in alive for i in range(self.k)])
+        live = np.array([agent_service(i) in alive for i in range(self.k)])
+        for i in np.flatnonzero(self.live & ~live):
+            log.warning("agent %d is gone: its UAV holds position and collects nothing until it is back", i)
+        for i in np.flatnonzero(live & ~self.live):
+            log.warning("agent %d is back", i)
+        self.live = live
 
     def live_ids(self) -> list[int]:
         return [int(i) for i in np.flatnonzero(self.live)]
@@ -190,10 +229,12 @@ class Twin:
             uav_y_m=[float(v) for v in xy[:, 1]], generated_bits=self.state.generated_bits,
             sensor_buffer_bits=w.sensor_buffer_bits(self.state), live=[bool(v) for v in self.live]))
         dist = cloud_distance_m(xy, self.scn.radio)
-        for i in range(self.k):
-            self.bus.publish(self.keys.uav(i, "collect"), Collection(
-                slot=t, uav_id=i, collected_bits=int(out.collected_bits[i]), gain=float(out.gain[i]),
-                cloud_distance_m=float(dist[i])))
+        with self.ledger_lock:  # a handover sits before or after this slot's deliveries, never between
+            self.ledger.delivered(t, out.collected_bits)
+            for i in range(self.k):
+                self.bus.publish(self.keys.uav(i, "collect"), Collection(
+                    slot=t, uav_id=i, collected_bits=int(out.collected_bits[i]), gain=float(out.gain[i]),
+                    cloud_distance_m=float(dist[i])))
         return out.urgency
 
     def publish_map(self, slot: int) -> None:
@@ -221,7 +262,7 @@ class Twin:
             targets = waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area)
             if self.mav is not None:
                 self.fly_by_mavlink(targets)
-            self.state = w.move_uavs(self.static, self.state, targets, self.streams)
+            self.state = w.move_uavs(self.static, self.state, targets, self.streams, active=self.live)
             # The world does not depend on the queues, so in lock-step the twin runs the whole step and
             # the agents and cloud follow slot by slot; the only feedback, the actions, is awaited above.
             for _ in range(min(sps, self.spec.slots - slot)):
@@ -283,8 +324,7 @@ def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus,
 def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus) -> RunDone:
     keys = bus.keys
     bus.subscribe(keys.uav("*", "action"))
-    if twin.mav is not None:
-        bus.subscribe(keys.uav("*", "telemetry"))
+    bus.subscribe(keys.uav("*", "telemetry"))
     # The twin holds the world (sensor buffers, positions, random streams) and is not checkpointed:
     # one that restarts cannot resume its run, so it refuses to join one already under way.
     joined = sorted(n for n in bus.present() if n in ("twin", "cloud") or n.startswith("agent-"))
@@ -294,6 +334,7 @@ def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: 
     bus.watch_liveliness()
     meta = run_meta(scn, spec, opts)
     queryable = serve_meta(bus, meta)
+    handover = twin.serve_handover()
     bus.announce()
     need = ["cloud", *twin.agents(), *opts.wait_for]
     missing = bus.wait_live(need, opts.join_timeout_s)
@@ -304,4 +345,4 @@ def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: 
     try:
         return twin.run()
     finally:
-        del queryable
+        del queryable, handover

@@ -64,12 +64,13 @@ def make_world(scn: Scenario, uav_xy: FloatArray | None = None) -> tuple[WorldSt
     return static, state, streams
 
 
-def move_uavs(static: WorldStatic, state: WorldState, uav_xy: FloatArray, streams: WorldStreams) -> WorldState:
+def move_uavs(static: WorldStatic, state: WorldState, uav_xy: FloatArray, streams: WorldStreams,
+              active: NDArray[np.bool_] | None = None) -> WorldState:
     """Place the UAVs at new waypoints (the start of a path step), recompute coverage, and draw the
-    pending arrivals of sensors that come into coverage."""
+    pending arrivals of sensors that come into coverage. UAVs outside `active` collect nothing."""
     xy = np.asarray(uav_xy, dtype=np.float64)
     sensors = sn.leave_coverage(state.sensors, state.coverage, state.slot)
-    cov = sn.cover(static.field, xy, static.scenario.fleet.coverage_radius_m, streams.ties)
+    cov = sn.cover(static.field, xy, static.scenario.fleet.coverage_radius_m, streams.ties, active)
     sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot,
                                 static.scenario.sensors.arrival_cap_bits, streams.arrivals)
     return state._replace(uav_xy=xy, coverage=cov, sensors=sensors, generated_bits=state.generated_bits + bits)

@@ -9,6 +9,7 @@ others connect to it and find each other (gossip); `--connect` joins an existing
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import logging
 import os
@@ -36,6 +37,8 @@ from uavmec.runlog import summarize, write_outputs
 from uavmec.secure import OBSERVER, Profile, write_profile
 
 log = logging.getLogger("uavmec.up")
+MAX_AGENT_RESTARTS = 3
+"""per agent and run."""
 
 
 @dataclass(frozen=True)
@@ -143,11 +146,13 @@ def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
         ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub] for _ in range(n)]
 
 
-def _start(name: str, argv: list[str], out: Path, env: dict[str, str]) -> Child:
-    f = open(out / "logs" / f"{name}.log", "wb")  # closed in stop_children
-    proc = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+def _start(name: str, cmd: list[str], argv: list[str], out: Path, env: dict[str, str], *,
+           append: bool = False) -> Child:
+    """Start `cmd argv` (argv: the service's own arguments), logging to OUT/logs/<name>.log."""
+    f = open(out / "logs" / f"{name}.log", "ab" if append else "wb")  # closed in stop_children
+    proc = subprocess.Popen([*cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True,
                             preexec_fn=_die_with_parent)
-    return Child(name, argv[1:], proc, f)
+    return Child(name, argv, proc, f)
 
 
 @contextlib.contextmanager
@@ -157,6 +162,22 @@ def _stopping_on_error(children: list[Child]) -> Iterator[None]:
     except BaseException:
         stop_children(children)
         raise
+
+
+def _mind(children: list[Child], restarts: collections.Counter[str], cmd: list[str], out: Path,
+          env: dict[str, str]) -> None:
+    """A service that failed ends the run, except an agent: it is started again (up to
+    MAX_AGENT_RESTARTS times), rejoins at the next path step with the latest weights, and the twin
+    hands its queue back (twin.ledger)."""
+    for i, c in enumerate(children):
+        if c.proc.poll() in (None, 0):
+            continue
+        if not c.name.startswith("agent-") or restarts[c.name] >= MAX_AGENT_RESTARTS:
+            raise RuntimeError(f"{c.name} exited with code {c.proc.returncode}; see {out}/logs/{c.name}.log")
+        restarts[c.name] += 1
+        log.warning("%s exited with code %s: restarting it (%d)", c.name, c.proc.returncode, restarts[c.name])
+        c.log_file.close()
+        children[i] = _start(c.name, cmd, c.argv, out, env, append=True)
 
 
 def _secure(opts: UpOptions, k: int) -> tuple[UpOptions, dict[str, list[str]]]:
@@ -222,7 +243,8 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     cmd = uavmec_command()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     # The secure profile's router first: a client session (this one) opens only once it is up.
-    children: list[Child] = [_start(name, [*cmd, *argv], out, env) for name, argv in first.items()]
+    children: list[Child] = [_start(name, cmd, argv, out, env) for name, argv in first.items()]
+    restarts: collections.Counter[str] = collections.Counter()
     with _stopping_on_error(children), Bus(keys, mine, "launcher") as bus:
         mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "uav/*/telemetry": Route(AgentTelemetry, "slot"),
                              "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None),
@@ -241,14 +263,11 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             bus.subscribe(key)
         try:
             for name, argv in service_commands(opts, scn_path, k, endpoint_args).items():
-                children.append(_start(name, [*cmd, *argv], out, env))
+                children.append(_start(name, cmd, argv, out, env))
             deadline = time.monotonic() + opts.timeout_s
-            while not asm.complete():
+            while not asm.complete(every_telemetry=not opts.realtime):
                 mail.pump(0.1)
-                failed = [c for c in children if c.proc.poll() not in (None, 0)]
-                if failed:
-                    c = failed[0]
-                    raise RuntimeError(f"{c.name} exited with code {c.proc.returncode}; see {out}/logs/{c.name}.log")
+                _mind(children, restarts, cmd, out, env)
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s")
             # Let the services finish (the cloud saves its model) before stopping them.
@@ -265,10 +284,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             "alpha_balance": scn.learning.alpha_balance, "learn": opts.run.learn and opts.run.policy == "dqn",
             "runtime": "distributed", "mode": "realtime" if opts.realtime else "lockstep", "run_id": opts.run_id}
     summary = summarize(lg, books, meta, wall)
-    summary["rejected_inputs"] = asm.rejected_inputs()
-    cloud = asm.health.get("cloud")
-    if cloud is not None and "grad_steps" in cloud.counters:  # as `uavmec sim` reports it
-        summary["train_steps"] = cloud.counters["grad_steps"]
+    summary.update(asm.service_figures())  # agent restarts show as agent_rejoins (the twin counts them)
     grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
     import numpy as np
 

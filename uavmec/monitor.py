@@ -45,6 +45,18 @@ class RunAssembler:
         elif isinstance(m, Health):
             self.health[m.service] = m
 
+    def service_figures(self) -> dict[str, Any]:
+        """summary.json figures from the services' last Health reports: inputs refused, agents that
+        rejoined a run under way and the queue bits handed back to them, the learner's steps."""
+        out: dict[str, Any] = {"rejected_inputs": self.rejected_inputs()}
+        twin, cloud = self.health.get("twin"), self.health.get("cloud")
+        if twin is not None:
+            out["agent_rejoins"] = twin.counters.get("agent_rejoins", 0)
+            out["restored_bits"] = twin.counters.get("restored_bits", 0)
+        if cloud is not None and "grad_steps" in cloud.counters:  # as `uavmec sim` reports it
+            out["train_steps"] = cloud.counters["grad_steps"]
+        return out
+
     def rejected_inputs(self) -> dict[str, dict[str, int]]:
         """What each service refused (malformed, out of range, spoofed...), from its last Health report."""
         return {name: dict(h.rejected) for name, h in sorted(self.health.items()) if h.rejected}
@@ -80,14 +92,19 @@ class RunAssembler:
     def on_map(self, m: UrgencyMap) -> None:
         self.urgency_map = m
 
-    def complete(self) -> bool:
-        """Every slot's clock and every UAV's telemetry arrived, and the twin's books."""
-        return self.done is not None and bool(self.seen_world.all() and self.seen_tel.all())
+    def complete(self, every_telemetry: bool = True) -> bool:
+        """Every slot's clock (and every UAV's telemetry: lock-step) arrived, and the twin's books."""
+        return self.done is not None and bool(self.seen_world.all() and (self.seen_tel.all() or not every_telemetry))
 
     def result(self) -> tuple[RunLog, Books]:
         """The log (cut at the last slot the twin ran) and the books."""
         slots = self.done.slots if self.done is not None else self.last_slot + 1
         lg = self.log.truncated(slots)
+        # Real time: a slot whose telemetry never came (a late or crashed agent) keeps the UAV's last
+        # queue; it processed, offloaded and drew nothing that the books do not already have.
+        for t, k in zip(*np.nonzero(~self.seen_tel[:slots]), strict=True):
+            if t > 0:
+                lg.queue_bits[t, k] = lg.queue_bits[t - 1, k]
         w = np.full(self.uavs, 1.0 / self.uavs)  # w_k = 1/K, summed as the engine does (np.dot per slot)
         lg.weighted_power_w[:] = [float(np.dot(w, row)) for row in lg.power_w]
         queue_end = int(lg.queue_bits[-1].sum()) if slots else 0

@@ -97,9 +97,7 @@ def _write(rec: Recording, meta: RunMeta, msgs: list[tuple[str, Message, int]], 
         raise RecordingError(f"{rec.paths[0]} holds no slot of run {meta.run_id!r}")
     lg, books = asm.result()
     summary = summarize(lg, books, summary_meta(meta), (last_ns - meta.started_unix_ns) / 1e9)
-    rejected = getattr(asm, "rejected_inputs", None)
-    if rejected is not None:
-        summary["rejected_inputs"] = rejected()
+    summary.update(asm.service_figures())
     if rec.truncated or asm.done is None:
         summary["recording_incomplete"] = True
     scn = scenario_of(meta)

@@ -38,7 +38,7 @@ def own_keys(user: str) -> tuple[list[str], list[str]]:
     run = "uavmec/*"
     if user == "twin":
         return [f"{run}/meta", f"{run}/twin/**", f"{run}/uav/*/collect", f"{run}/uav/*/square",
-                f"{run}/health/twin"], [f"{run}/meta"]
+                f"{run}/health/twin"], [f"{run}/meta", f"{run}/uav/*/handover"]
     if user == "cloud":
         return [f"{run}/cloud/**", f"{run}/health/cloud"], [f"{run}/cloud/**"]
     if user.startswith("agent-"):

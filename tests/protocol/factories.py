@@ -32,6 +32,7 @@ from protocol.messages import (
     RunDone,
     RunMeta,
     SensorSquare,
+    QueueHandover,
     UavPose,
     UrgencyMap,
     WeightsHeader,
@@ -117,6 +118,10 @@ def sensor_square(**kw: Any) -> SensorSquare:
     return SensorSquare(**{**fields, **kw})
 
 
+def queue_handover(**kw: Any) -> QueueHandover:
+    return QueueHandover(**{**dict(uav_id=3, slot=1235, queue_bits=412_345), **kw})
+
+
 def uav_pose(**kw: Any) -> UavPose:
     fields: dict[str, Any] = dict(slot=1234, uav_id=5, x_m=812.4, y_m=1530.75, alt_m=100.0, target_x_m=862.4,
                                   target_y_m=1580.75, lat_deg=47.397742, lon_deg=8.545594, rejected_setpoints=0)
@@ -191,7 +196,7 @@ FACTORIES: dict[type[Message], Callable[..., Message]] = {
     RunMeta: run_meta, WorldSlot: world_slot, RunDone: run_done, Collection: collection, SensorSquare: sensor_square,
     UavPose: uav_pose, UrgencyMap: urgency_map, AgentAction: agent_action, AgentTelemetry: agent_telemetry,
     Experience: experience, Allocation: allocation, PolicyReady: policy_ready, WeightsHeader: weights_header,
-    Health: health,
+    Health: health, QueueHandover: queue_handover,
 }
 PER_UAV: tuple[type[Message], ...] = tuple(c for c in JSON_MESSAGES if "uav_id" in c.__struct_fields__)
 """Message types about one UAV (they carry `uav_id`)."""

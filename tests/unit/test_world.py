@@ -209,3 +209,16 @@ def test_queue_update(q: int, a: int, f: float, p: float, share: float, fading: 
 def test_sensor_config_rejects_inverted_rates() -> None:
     with pytest.raises(ValueError):
         Sensors(rate_min_bits=300.0, rate_max_bits=250.0)
+
+
+def test_a_uav_whose_agent_is_down_collects_nothing() -> None:
+    scn = Scenario().with_(fleet={"count": 3}, sensors={"count": 5000}, seed=2)
+    static, state, streams = w.make_world(scn)
+    _, state2, streams2 = w.make_world(scn)
+    everyone = w.move_uavs(static, state, state.uav_xy, streams, active=np.ones(3, dtype=bool))
+    plain = w.move_uavs(static, state2, state2.uav_xy, streams2)
+    np.testing.assert_array_equal(everyone.coverage.uav, plain.coverage.uav)  # all active = no mask
+    down = w.move_uavs(static, everyone, everyone.uav_xy, streams, active=np.array([True, False, True]))
+    assert 1 not in set(down.coverage.uav.tolist()) and len(down.coverage.sensor) > 0
+    out = w.run_slot(static, down, streams)
+    assert out.collected_bits[1] == 0 and out.collected_bits.sum() > 0
