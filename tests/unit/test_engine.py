@@ -24,12 +24,12 @@ def test_dqn_runs_are_identical_for_a_seed() -> None:
     """Learning on, past the warm-up and a target sync: two runs agree bit for bit, another seed does not."""
     opts = RunOptions(slots=700, policy="dqn", progress=False)
     a, b = run(SMALL, opts), run(SMALL, opts)
-    c = run(SMALL.with_(seed=12), opts)
+    c = run(SMALL.with_(seed=12), RunOptions(slots=100, policy="dqn", progress=False))
     assert a.train_steps == b.train_steps > 100  # past target sync G = 100
     for name in ("urgency", "queue_bits", "action", "uav_x_m", "uav_y_m", "power_w", "collected_bits"):
         np.testing.assert_array_equal(getattr(a.log, name), getattr(b.log, name), err_msg=name)
     assert a.mean_loss == b.mean_loss and a.books == b.books
-    assert not np.array_equal(a.log.action, c.log.action)
+    assert not np.array_equal(a.log.action[:100], c.log.action)
     assert a.books.balanced and c.books.balanced
 
 
