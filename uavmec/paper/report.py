@@ -123,7 +123,7 @@ def write(summary: dict[str, Any], claims: list[dict[str, Any]], pictures: list[
         f"{plan['slots']} slots (Figs. 4, 6, 7), {plan['gamma_slots']} slots x {plan['gamma_runs']} runs per point "
         f"(Fig. 5).  ",
         f"Wall time: {meta['wall_s']:.0f} s on {meta['workers']} worker process(es), {meta['cpus']} CPU cores "
-        f"({meta['jobs']} jobs; {meta['cpu_s']:.0f} CPU-s of work).  ",
+        f"({meta['jobs']} jobs; {meta['cpu_s']:.0f} s of job time summed over the workers).  ",
         f"Claims: {held} of {len(claims)} hold under the SPEC defaults.", "",
         "## Claims", "", *_claims_table(claims), "",
         "## Failing claims: evidence and sensitivity", "", *_failing(claims),
