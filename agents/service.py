@@ -47,7 +47,7 @@ from protocol.messages import (
     SensorSquare,
     pack_array,
 )
-from twin.kinematics import waypoints
+from twin.kinematics import HOVER, waypoints
 from twin.terrain import TerrainMap, altitude_at, make_terrain
 from uavmec.bus import Bus
 from uavmec.config import Scenario
@@ -217,8 +217,17 @@ class Agent:
     def path_step(self, step: int) -> bool:
         """Observe, decide and announce (the previous experience went out when o(step) was known);
         False if the run ended."""
-        if not self.wait_for(lambda: self.sensed(step) is not None, f"square of step {step}", self._twin_timeout()):
+        first = step * self.scn.fleet.slots_per_step
+
+        def observed() -> bool:  # the square, or (real time) the step's slots already under way without it
+            return self.sensed(step) is not None or self.mail.get("uav/*/collect", first, self.k) is not None
+
+        if not self.wait_for(observed, f"square of step {step}", self._twin_timeout()):
             return "twin/done" not in self.mail.latest  # the twin ended the run: stop; else go on waiting
+        if self.sensed(step) is None:  # its square went out before we listened (a restart): hover this step
+            log.warning("agent %d: no square of step %d, hovering through it", self.k, step)
+            self.action, self.pending = HOVER, None
+            return True
         seen = self.sensed(step)
         assert seen is not None
         self.try_experience()
