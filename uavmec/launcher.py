@@ -26,7 +26,6 @@ from typing import IO, Any
 
 from tqdm import tqdm
 
-from protocol.keys import agent_service
 from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
 from uavmec.bus import Bus, Endpoints, free_port
 from uavmec.config import Scenario, save_scenario
@@ -34,7 +33,7 @@ from uavmec.engine import RunOptions
 from uavmec.mailbox import Mailbox, Route
 from uavmec.monitor import RunAssembler
 from uavmec.runlog import summarize, write_outputs
-from uavmec.secure import OBSERVER, Profile, write_profile
+from uavmec.secure import OBSERVER, Profile, service_users, write_profile
 
 log = logging.getLogger("uavmec.up")
 MAX_AGENT_RESTARTS = 3
@@ -131,10 +130,6 @@ def with_mavlink(opts: UpOptions, k: int) -> UpOptions:
     return replace(opts, extra_args=extra, agent_args=agents or opts.agent_args)
 
 
-def service_names(k: int) -> list[str]:
-    return ["twin", "cloud", *(agent_service(i) for i in range(k))]
-
-
 def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
     """This process's endpoints and the endpoint arguments of each of the n services."""
     if opts.connect:
@@ -180,14 +175,15 @@ def _mind(children: list[Child], restarts: collections.Counter[str], cmd: list[s
         children[i] = _start(c.name, cmd, c.argv, out, env, append=True)
 
 
-def _secure(opts: UpOptions, k: int) -> tuple[UpOptions, dict[str, list[str]]]:
+def _secure(opts: UpOptions, k: int) -> tuple[UpOptions, dict[str, list[str]], Profile | None]:
     """The secure profile's files (OUT/secure), the router to start first, and the options that use them."""
     if not opts.secure:
-        return opts, {}
+        return opts, {}, None
     profile = write_profile(opts.out / "secure", k)
     locator = f"tcp/127.0.0.1:{free_port()}"
     router = ["router", "--listen", locator, "--config-json", str(profile.router_config)]
-    return replace(opts, connect=(locator,), mavlink_key=opts.mavlink_key or profile.mavlink_key), {"router": router}
+    return (replace(opts, connect=(locator,), mavlink_key=opts.mavlink_key or profile.mavlink_key),
+            {"router": router}, profile)
 
 
 def _die_with_parent() -> None:
@@ -227,12 +223,11 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     scn_path = out / "scenario.toml"
     save_scenario(scn, scn_path)
     k = scn.fleet.count
-    opts, first = _secure(opts, k)
+    opts, first, profile = _secure(opts, k)
     opts = with_mavlink(opts, k)
     mine, endpoint_args = _endpoints(opts, k + 2 + (opts.record is not None))
-    if opts.secure:
-        profile = Profile(out / "secure")
-        users = ["twin", "cloud", *(agent_service(i) for i in range(k)), OBSERVER]
+    users = service_users(k)  # twin, cloud, agent-0.., observer (the recorder): endpoint_args' order
+    if profile is not None:
         endpoint_args = [[*a, "--zenoh-config", str(profile.client_config(u))] for a, u in zip(endpoint_args, users,
                                                                                                 strict=False)]
         mine = replace(mine, mode="client", extra=profile.client_extra(OBSERVER))
@@ -248,7 +243,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     with _stopping_on_error(children), Bus(keys, mine, "launcher") as bus:
         mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "uav/*/telemetry": Route(AgentTelemetry, "slot"),
                              "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None),
-                             **{f"health/{s}": Route(Health, None) for s in service_names(k)}}, k)
+                             **{f"health/{s}": Route(Health, None) for s in users}}, k)
         asm = RunAssembler(opts.run.slots, k)
         bar = tqdm(total=opts.run.slots, disable=not opts.run.progress, unit="slot", desc=f"up {opts.run.policy}")
 
