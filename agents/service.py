@@ -3,8 +3,15 @@
 Holds the UAV's edge queue and its random streams. Each path step: its square's sensor data ->
 observation -> (its previous experience to the cloud) -> action with the shared network (lock-step:
 the weights PolicyReady names) -> AgentAction. Each slot: the bits it collected and the cloud's
-allocation -> serve the queue -> AgentTelemetry. Without an allocation in time (the cloud is gone)
-it applies the safe rule: edge processing at the closed-form f* of its own queue, no offloading.
+allocation -> serve the queue -> AgentTelemetry. Without an allocation in time it applies the safe
+rule: edge processing at the closed-form f* of its own queue (the Lyapunov optimum with no band
+granted), no offloading; it never loses a bit.
+
+The cloud's crash and restart: an agent watches the cloud's liveliness token. While the cloud is
+gone it waits for nothing from it: it acts on the last weights it holds and serves every slot by
+the safe rule. Lock-step: a path step is served by the cloud iff its PolicyReady came
+(`attached`); a cloud that is back is waited for at most REJOIN_WAIT_S per path step until it
+answers again (it rejoins at the path step after the first slot it sees).
 
 With a flight controller (`--fc ADDRESS`, `AgentMavlinkOptions`) the agent is also the UAV's MAVLink
 companion computer (system id k + 1, component 191): at each path step it sends its action's waypoint
@@ -58,6 +65,8 @@ from uavmec.streams import Stream, rng
 log = logging.getLogger("uavmec.agent")
 POSITION_CHECK_M = 1.0
 """A path step whose flight-controller position is farther than this from the twin's is counted."""
+REJOIN_WAIT_S = 5.0
+"""Lock-step: how long a path step waits for the PolicyReady of a cloud that has just come back."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +128,8 @@ class Agent:
         self.queue = np.zeros(1, dtype=np.int64)
         self.last_alloc: Allocation | None = None
         self.fallbacks = 0
+        self.attached = True
+        """lock-step: the cloud serves this path step's slots (its PolicyReady came)."""
         self.pending: Pending | None = None
         self.cache: Sensed | None = None
         self.step_bits: dict[int, int] = {}
@@ -233,15 +244,8 @@ class Agent:
         self.try_experience()
         if step * self.scn.fleet.slots_per_step >= self.meta.slots:
             return False  # the final square only closes the last experience
+        self.follow_cloud(step)
         if self.net is not None:
-            if not self.opts.realtime:
-                self.wait_for(lambda: self.mail.get("cloud/policy", step) is not None, f"policy of step {step}",
-                              self._timeout())
-                ready = self.mail.get("cloud/policy", step)
-                if ready is not None:
-                    self.wait_for(lambda: self.mail.weights is not None
-                                  and self.mail.weights.header.version >= ready.weights_version,
-                                  f"weights v{ready.weights_version}", self._timeout())
             self.adopt_weights()
         ids = np.array([self.k])
         choice: Choice = decide(self.policy, step, seen.square, seen.obs, seen.uav_xy, ids, self.scn, self.streams,
@@ -263,6 +267,28 @@ class Agent:
         self.step_bits.pop(step - 1, None)
         self.step_seen.pop(step - 1, None)
         return True
+
+    def cloud_live(self) -> bool:
+        return "cloud" in self.bus.live()
+
+    def follow_cloud(self, step: int) -> None:
+        """Lock-step: wait for the cloud's PolicyReady of `step` and the weights it names (never for a
+        cloud that is gone); whether it came decides who serves the step's slots (`attached`)."""
+        if self.opts.realtime:
+            return
+        if self.cloud_live():
+            wait = self._timeout() if self.attached else min(REJOIN_WAIT_S, self._timeout())
+            self.wait_for(lambda: self.mail.get("cloud/policy", step) is not None or not self.cloud_live(),
+                          f"policy of step {step}", wait)
+        ready: PolicyReady | None = self.mail.get("cloud/policy", step)
+        if self.attached != (ready is not None):
+            log.warning("agent %d: %s at path step %d", self.k,
+                        "the cloud serves again" if ready is not None else "no cloud: safe allocation", step)
+        self.attached = ready is not None
+        if ready is not None and self.net is not None:
+            self.wait_for(lambda: (self.mail.weights is not None
+                                   and self.mail.weights.header.version >= ready.weights_version)
+                          or not self.cloud_live(), f"weights v{ready.weights_version}", self._timeout())
 
     def fly(self, here: np.ndarray, target: np.ndarray) -> None:
         """Check the controller's position against the twin's, then send the waypoint (before AgentAction,
@@ -297,8 +323,11 @@ class Agent:
                              f"collection of slot {slot}", self._twin_timeout()):
             return
         col: Collection = self.mail.take("uav/*/collect", slot, self.k)
-        budget = self._timeout() if not self.opts.realtime else 0.8 * self.scn.slot_s / self.opts.speed
-        self.mail.wait(lambda: self.mail.get("cloud/alloc", slot) is not None, budget)
+        if self.opts.realtime:
+            budget = 0.8 * self.scn.slot_s / self.opts.speed
+        else:
+            budget = self._timeout() if self.attached else 0.0
+        self.mail.wait(lambda: self.mail.get("cloud/alloc", slot) is not None or not self.cloud_live(), budget)
         alloc: Allocation | None = self.mail.get("cloud/alloc", slot)
         scn = self.scn
         if alloc is not None:
@@ -392,6 +421,7 @@ def serve_agent(k: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOpt
         bus.subscribe(keys.uav(k, topic))
     for key in (keys.alloc, keys.policy, keys.weights, keys.done):
         bus.subscribe(key)
+    bus.watch_liveliness()  # the cloud's token: whether to wait for its answers
     meta = fetch_meta(bus, opts.join_timeout_s)
     scn = scenario_of(meta)
     link = open_link(k, scn, mavlink) if mavlink is not None and mavlink.fc else None
@@ -405,6 +435,8 @@ def serve_agent(k: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOpt
         # Before the liveliness token: in a fresh run the twin waits for every token, so this is slot 0.
         start = agent.take_handover()
         bus.announce(agent_service(k))
+        if start == 0:  # a fresh run starts with the cloud (the twin waits for it): see its token too
+            bus.wait_live(["cloud"], opts.join_timeout_s)
         if agent.net is not None:
             agent.fetch_weights()
         t0 = time.monotonic()

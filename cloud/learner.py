@@ -20,10 +20,11 @@ warm-up of 32 samples the two differ only by the warm-up offset (about 32/K path
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-import io
 import json
 import os
+import threading
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -441,38 +442,32 @@ class Learner:
         return weights_payload(self.online)
 
     # -- checkpoints ---------------------------------------------------------------------------
-    def save(self, path: str | Path, *, include_replay: bool = False) -> None:
+    def save(self, path: str | Path, *, include_replay: bool = False, extra: dict[str, Any] | None = None) -> None:
         """Write online, target, optimizer, counters, sampling-rng state, action counts and (optionally)
-        the replay memory to `path`, atomically (temporary file in the same folder, fsync, os.replace).
+        the replay memory to `path`, atomically; `extra`: the caller's own JSON-able state (`load` returns it).
         """
-        p = Path(path)
-        state: dict[str, Any] = {
+        write_checkpoint(self.snapshot(include_replay=include_replay, extra=extra), path)
+
+    def snapshot(self, *, include_replay: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        """The checkpoint's contents as copies, so another thread may write them while this learner
+        trains on (`write_checkpoint`)."""
+        return {
             "format": CHECKPOINT_FORMAT,
             "config": json.dumps(dataclasses.asdict(self.cfg), sort_keys=True),
-            "online": self.online.state_dict(),
-            "target": self.target.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            "online": {k: v.clone() for k, v in self.online.state_dict().items()},
+            "target": {k: v.clone() for k, v in self.target.state_dict().items()},
+            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
             "grad_steps": self.grad_steps,
             "rng_state": json.dumps(self.rng.bit_generator.state),
             "action_counts": torch.from_numpy(self.memory.action_counts.copy()),
             "replay_size": len(self.memory),
             "memory": self.memory.state_dict() if include_replay else None,
+            "extra": json.dumps(extra or {}),
         }
-        buf = io.BytesIO()
-        torch.save(state, buf)
-        tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}")
-        try:
-            with open(tmp, "wb") as fh:
-                fh.write(buf.getbuffer())
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, p)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
 
-    def load(self, path: str | Path) -> None:
-        """Restore a checkpoint written by `save` into this learner (same network geometry).
+    def load(self, path: str | Path) -> dict[str, Any]:
+        """Restore a checkpoint written by `save` into this learner (same network geometry); returns
+        the caller's `extra` state saved with it.
 
         Without a saved replay the current memory is kept as it is (usually empty; it refills).
         Raises CheckpointError if the file is missing, corrupt, or does not fit.
@@ -498,5 +493,23 @@ class Learner:
             self.rng.bit_generator.state = rng_state
             if state["memory"] is not None:
                 self.memory.load_state_dict(state["memory"])
+            extra: dict[str, Any] = json.loads(state.get("extra") or "{}")
         except (KeyError, ValueError, RuntimeError, TypeError) as err:
             raise CheckpointError(f"learner checkpoint {p} does not fit this learner: {err}") from err
+        return extra
+
+
+def write_checkpoint(state: dict[str, Any], path: str | Path) -> None:
+    """`torch.save` a `Learner.snapshot` atomically: a temporary file in the same folder, fsync, os.replace
+    (a crash mid-write leaves the previous checkpoint whole)."""
+    p = Path(path)
+    tmp = p.with_name(f".{p.name}.tmp-{os.getpid()}-{threading.get_ident()}")
+    try:
+        with open(tmp, "wb") as fh:
+            torch.save(state, fh)  # straight to the file: a replay of 100k frames is ~3 GB, no second copy
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    finally:
+        if tmp.exists():
+            tmp.unlink()

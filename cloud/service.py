@@ -4,6 +4,15 @@ Inputs are taken in a fixed order, never arrival order: slot by slot, UAV by UAV
 twin's gains and every live agent's queue after the previous slot -> (f, p, a) for all UAVs. Each
 path step (DQN): every live agent's experience of the previous step, pushed in UAV order, one
 gradient step, the new weights, and PolicyReady (which weights act at this step).
+
+Crash and restart (`--checkpoint FILE`): every `--checkpoint-every` path steps the learner's whole
+state (networks, Adam, counters, sampling rng, the replay memory) goes to FILE, written by a
+background thread. A cloud that starts while the twin's clock already runs (its `clock` token is
+there) joins the run at the next path step, resuming from FILE if it holds this run's learner (else
+learning starts over). The experiences of the steps since that checkpoint are lost; nothing else
+is. Meanwhile the agents fly on their last weights and serve their queues by the safe rule
+(agents.service). Weights are versioned by the path step at which they were published, so the
+versions a resumed cloud publishes are newer than any the agents hold.
 """
 
 from __future__ import annotations
@@ -11,6 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,43 +28,62 @@ import zenoh
 
 from agents.policy import RAW_FORMAT
 from cloud.network import weights_payload
-from cloud.learner import Learner
+from cloud.learner import CheckpointError, Learner, write_checkpoint
 from protocol.codec import encode_weights
-from protocol.keys import agent_service
-from protocol.messages import AgentTelemetry, Allocation, Experience, PolicyReady, RunMeta, WorldSlot
+from protocol.keys import CLOCK, agent_service
+from protocol.messages import AgentTelemetry, Allocation, Experience, PolicyReady, RunDone, RunMeta, WorldSlot
 from uavmec.bus import Bus
 from uavmec.config import Scenario
 from uavmec.engine import Transition, allocate_live, allocator_for, learn_step, make_learner
 from uavmec.mailbox import Mailbox, Route
-from uavmec.service import ServiceOptions, fetch_meta, publish_health, scenario_of
+from uavmec.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
 
 log = logging.getLogger("uavmec.cloud")
+
+
+@dataclass(frozen=True)
+class CloudOptions:
+    """The cloud's own options (CLI `uavmec cloud`)."""
+
+    load_model: Path | None = None
+    """a DQN checkpoint to start a fresh run from."""
+    save_model: Path | None = None
+    """where to write the DQN checkpoint at the end."""
+    checkpoint: Path | None = None
+    """the crash checkpoint: written every `checkpoint_every` path steps, resumed from on a restart."""
+    checkpoint_every: int = 50
+    """path steps between crash checkpoints."""
 
 
 class Cloud:
     """The cloud service's state and loop."""
 
     def __init__(self, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus,
-                 load_model: Path | None = None, save_model: Path | None = None) -> None:
+                 cloud_opts: CloudOptions | None = None) -> None:
         self.scn, self.meta, self.opts, self.bus = scn, meta, opts, bus
+        self.copts = cloud_opts = cloud_opts or CloudOptions()
+        if cloud_opts.checkpoint_every < 1:
+            raise ValueError(f"checkpoint_every must be >= 1, got {cloud_opts.checkpoint_every}")
         self.k = scn.fleet.count
         self.keys = bus.keys
-        self.mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"),
+        self.mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "twin/done": Route(RunDone, None),
                                   "uav/*/telemetry": Route(AgentTelemetry, "slot"),
                                   "uav/*/experience": Route(Experience, "step")}, self.k)
         self.alloc = allocator_for(scn, meta.alloc)
         self.dqn = meta.policy == "dqn"
         self.learning = self.dqn and meta.learn
-        self.learner: Learner | None = make_learner(scn, load_model) if self.dqn else None
-        self.save_model = save_model
+        self.learner: Learner | None = make_learner(scn, cloud_opts.load_model) if self.dqn else None
         self.queue = np.zeros(self.k)
         self.obs_ids: np.ndarray | None = None
         self.prev_next_obs: np.ndarray | None = None
         self.published_version = -1
+        self.published_grad_steps = -1
         self.weights_blob = b""
         self.losses: list[float] = []
         self.trainer: threading.Thread | None = None
+        self.writer: threading.Thread | None = None
         self.next_learn_step = 1
+        self.counters = {"resumed_at_step": 0, "resumed_grad_steps": 0, "checkpoints": 0}
         self.mail.on_message = self._on_message
         self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
                        "alloc_s": 0.0}
@@ -78,14 +107,15 @@ class Cloud:
         return [i for i in range(self.k) if self.mail.get(topic, index, i) is not None]
 
     # -- learning --------------------------------------------------------------------------------
-    def publish_weights(self) -> None:
+    def publish_weights(self, step: int) -> None:
+        """The online weights, if a gradient step changed them since they were last published (or
+        this cloud has published none yet), versioned by the path step."""
         if self.learner is None:
             return
-        version = self.learner.grad_steps
-        if version != self.published_version:
-            self.weights_blob = encode_weights(version, weights_payload(self.learner.online), RAW_FORMAT)
+        if self.learner.grad_steps != self.published_grad_steps or self.published_version < 0:
+            self.weights_blob = encode_weights(step, weights_payload(self.learner.online), RAW_FORMAT)
             self.bus.publish_bytes(self.keys.weights, self.weights_blob)
-            self.published_version = version
+            self.published_version, self.published_grad_steps = step, self.learner.grad_steps
 
     def _train(self, msgs: list[Experience], step: int) -> None:
         """Push the experiences of step `step - 1` (UAV order) and take one gradient step (SPEC §1.9 6-8)."""
@@ -133,14 +163,18 @@ class Cloud:
     def learn(self, step: int) -> None:
         """Make sure the gradient step for `step` (on the experiences of step - 1) has been taken.
 
-        Lock-step waits for every live agent's experience; real time takes what is there now. The
-        wait files messages, whose hook may itself start the step: hence the predicate.
+        Lock-step waits for every live agent's experience. Real time waits for them until the clock of
+        the step's first slot: the agents send them when the twin publishes the step's squares, a slot
+        period before that (taking only what had come by the end of the previous step lost nearly all).
+        The wait files messages, whose hook may itself start the step: hence the predicate.
         """
         assert step == self.next_learn_step, (step, self.next_learn_step)
         ta = time.monotonic()
         topic = "uav/*/experience"
         if self.opts.realtime:
-            self.mail.drain()
+            first = step * self.scn.fleet.slots_per_step
+            self.mail.wait(lambda: self.start_training() or self.mail.get("twin/slot", first) is not None,
+                           2 * self.scn.slot_s / self.opts.speed)
         elif not self.mail.wait(self.start_training, self.opts.answer_timeout_s):
             log.warning("cloud: %s %d incomplete after %.0f s", topic, step - 1, self.opts.answer_timeout_s)
         if not self.start_training(partial=True):  # nobody answered in time: no gradient step
@@ -153,7 +187,7 @@ class Cloud:
 
     def policy_ready(self, step: int) -> None:
         ta = time.monotonic()
-        self.publish_weights()
+        self.publish_weights(step)
         self.timing["weights_s"] += time.monotonic() - ta
         grad = self.learner.grad_steps if self.learner is not None else 0
         self.bus.publish(self.keys.policy, PolicyReady(
@@ -188,46 +222,128 @@ class Cloud:
         self.mail.done_with("twin/slot", slot)
         self.timing["alloc_s"] += time.monotonic() - tb
 
-    def run(self) -> None:
+    # -- crash checkpoints ------------------------------------------------------------------------
+    def checkpoint(self, step: int) -> None:
+        """Every `checkpoint_every` path steps (after the step's gradient step: the learner is idle):
+        snapshot the learner and write it from a background thread (the run does not wait for the disk)."""
+        path = self.copts.checkpoint
+        if path is None or self.learner is None or not self.learning or step % self.copts.checkpoint_every:
+            return
+        if self.writer is not None and self.writer.is_alive():
+            log.warning("cloud: checkpoint of step %d skipped, the previous one is still being written", step)
+            return
+        extra = {"run_id": self.meta.run_id, "step": step, "losses": len(self.losses)}
+        state = self.learner.snapshot(include_replay=True, extra=extra)
+
+        def write() -> None:
+            t = time.monotonic()
+            try:
+                write_checkpoint(state, path)
+            except OSError as err:
+                log.error("cloud: checkpoint %s not written: %s", path, err)
+                return
+            self.counters["checkpoints"] += 1
+            log.info("cloud: checkpoint of step %d (%d grad steps, %d samples) in %.2f s", step,
+                     state["grad_steps"], state["replay_size"], time.monotonic() - t)
+
+        self.writer = threading.Thread(target=write, name=f"checkpoint-{step}", daemon=True)
+        self.writer.start()
+
+    def restore(self) -> None:
+        """Restore the learner from this run's checkpoint, if there is one (before the cloud announces
+        itself: agents that see it wait for its answers)."""
+        path = self.copts.checkpoint
+        if not self.learning or self.learner is None:
+            return
+        if path is None or not path.exists():
+            log.warning("cloud: joining run %s under way without a checkpoint: learning starts over",
+                        self.meta.run_id)
+            return
+        try:
+            extra = self.learner.load(path)
+        except CheckpointError as err:
+            raise ServiceError(f"cannot resume: {err}") from err
+        if extra.get("run_id") != self.meta.run_id:
+            raise ServiceError(f"checkpoint {path} belongs to run {extra.get('run_id')!r}, not "
+                               f"{self.meta.run_id!r}: remove it or give another --checkpoint")
+        self.counters["resumed_grad_steps"] = self.learner.grad_steps
+        log.warning("cloud: resuming run %s from the checkpoint of step %s (%d grad steps, %d samples)",
+                    self.meta.run_id, extra.get("step"), self.learner.grad_steps, len(self.learner.memory))
+
+    def rejoin(self) -> int:
+        """Join the run under way: wait for the twin's clock; returns the path step to start at (the
+        next one: the agents serve the step under way by the safe rule)."""
         sps = self.scn.fleet.slots_per_step
-        self.policy_ready(0)
-        for slot in range(self.meta.slots):
-            if slot % sps == 0 and slot > 0:
+        if not self.mail.wait(lambda: bool(self.mail.box["twin/slot"]) or "twin/done" in self.mail.latest,
+                              self.opts.join_timeout_s):
+            raise ServiceError(f"run {self.meta.run_id!r}: its clock runs but no slot came within "
+                               f"{self.opts.join_timeout_s:.0f} s")
+        if "twin/done" in self.mail.latest:
+            log.warning("cloud: run %s ended before this cloud could rejoin it", self.meta.run_id)
+            return -(-self.meta.slots // sps)
+        step = min(s for s, _ in self.mail.box["twin/slot"]) // sps + 1
+        self.mail.done_with("twin/slot", step * sps - 1)
+        self.mail.done_with("uav/*/telemetry", step * sps - 2)
+        self.mail.done_with("uav/*/experience", step - 2)
+        self.next_learn_step = step
+        self.counters["resumed_at_step"] = step
+        log.warning("cloud: rejoins run %s at path step %d (slot %d), %.1f s after opening its session",
+                    self.meta.run_id, step, step * sps, self.bus.uptime_s())
+        return step
+
+    def health(self, slot: int) -> None:
+        publish_health(self.bus, {"slot": slot, "grad_steps": self.learner.grad_steps if self.learner else 0,
+                                  **self.counters})
+
+    def run(self, first_step: int = 0) -> None:
+        """Allocate every slot from `first_step`'s first to the run's end; learn and publish the policy
+        at every path step."""
+        sps = self.scn.fleet.slots_per_step
+        for slot in range(first_step * sps, self.meta.slots):
+            if slot % sps == 0:
                 step = slot // sps
-                if self.learning:
+                if self.learning and step > 0:
                     self.learn(step)
                 self.policy_ready(step)
+                self.checkpoint(step)
             self.allocate(slot)
             if slot % 100 == 0:
-                publish_health(self.bus, {"slot": slot, "grad_steps": self.learner.grad_steps if self.learner else 0})
-        if self.learning:
+                self.health(slot)
+        if self.learning and first_step * sps < self.meta.slots:
             self.learn(-(-self.meta.slots // sps))  # the last step's transition, as the engine does
-        if self.save_model is not None and self.learner is not None:
-            self.learner.save(self.save_model)
-        publish_health(self.bus, {"slot": self.meta.slots,
-                                  "grad_steps": self.learner.grad_steps if self.learner else 0})
+        if self.copts.save_model is not None and self.learner is not None:
+            self.learner.save(self.copts.save_model)
+        if self.writer is not None:
+            self.writer.join()
+        self.health(self.meta.slots)
         log.info("cloud timing: %s", {k: round(v, 2) for k, v in self.timing.items()})
 
 
-def serve_cloud(opts: ServiceOptions, bus: Bus, load_model: Path | None = None,
-                save_model: Path | None = None) -> None:
-    """Join a run (its meta from the twin), then allocate and learn until its last slot."""
+def serve_cloud(opts: ServiceOptions, bus: Bus, cloud_opts: CloudOptions | None = None) -> None:
+    """Join a run (its meta from the twin), then allocate and learn until its last slot. A run whose
+    clock already runs is joined at its next path step (a restart: `Cloud.resume`)."""
     keys = bus.keys
-    for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.uav("*", "experience")):
+    for key in (keys.world_slot, keys.done, keys.uav("*", "telemetry"), keys.uav("*", "experience")):
         bus.subscribe(key)
     bus.watch_liveliness()
     meta = fetch_meta(bus, opts.join_timeout_s)
-    cloud = Cloud(scenario_of(meta), meta, opts, bus, load_model, save_model)
+    cloud = Cloud(scenario_of(meta), meta, opts, bus, cloud_opts)
+    under_way = CLOCK in bus.present()
 
     def on_weights_query(query: zenoh.Query) -> None:
         if cloud.weights_blob:
             query.reply(keys.weights, cloud.weights_blob)
 
     queryable = bus.session.declare_queryable(keys.weights, on_weights_query)
+    if under_way:
+        cloud.restore()
     bus.announce("cloud")
-    # Lock-step: every agent must see the first weights, so wait until they are all up.
-    bus.wait_live([agent_service(i) for i in range(cloud.k)], opts.join_timeout_s)
+    if under_way:
+        first_step = cloud.rejoin()
+    else:  # lock-step: every agent must see the first weights, so wait until they are all up
+        bus.wait_live([agent_service(i) for i in range(cloud.k)], opts.join_timeout_s)
+        first_step = 0
     t0 = time.monotonic()
-    cloud.run()
+    cloud.run(first_step)
     log.info("cloud done in %.1f s", time.monotonic() - t0)
     del queryable

@@ -14,7 +14,8 @@
     uavmec/<run>/cloud/policy              PolicyReady: which weights act at a path step
     uavmec/<run>/cloud/weights             weight blob (binary)
     uavmec/<run>/health/<service>          Health counters of a service
-    uavmec/<run>/alive/<service>           liveliness tokens (twin, cloud, agent-<k>)
+    uavmec/<run>/alive/<service>           liveliness tokens (twin, cloud, agent-<k>; `clock`: the
+                                           twin's slot clock runs, the run is under way)
 
 UAV k is 0-based here (MAVLink system ids are k + 1). Per-UAV keys let the access-control profile
 allow an agent to publish only under its own `uav/<k>/`.
@@ -133,6 +134,10 @@ class Keys:
 
 
 UAV_TOPICS = ("collect", "square", "pose", "action", "telemetry", "experience", "handover")
+
+
+CLOCK = "clock"
+"""The twin's liveliness token while its slot clock runs: a cloud that finds it joins a run under way."""
 
 
 def agent_service(k: int) -> str:

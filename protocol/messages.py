@@ -327,7 +327,8 @@ class WeightsHeader(Message, frozen=True, kw_only=True):
     """Header of a weight blob (the binary payload follows it on the wire: `protocol.codec`)."""
 
     version: NonNegInt
-    """the learner's gradient-step count."""
+    """the path step at which the cloud published these weights: newer weights have a higher version,
+    across cloud restarts too (PolicyReady.grad_steps counts the gradient steps)."""
     format: str
     nbytes: NonNegInt
     crc32: Annotated[int, msgspec.Meta(ge=0, lt=2**32)]

@@ -26,7 +26,7 @@ import zenoh
 
 from agents.pilot import PolicyName, needs_square
 from protocol.codec import encode
-from protocol.keys import agent_service
+from protocol.keys import CLOCK, agent_service
 from protocol.messages import (
     AgentAction,
     AgentTelemetry,
@@ -342,6 +342,7 @@ def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: 
         raise ServiceError(f"lock-step run {opts.run_id!r} cannot start: {sorted(missing)} never appeared "
                            f"within {opts.join_timeout_s:.0f} s")
     bus.publish(keys.meta, meta)
+    bus.announce(CLOCK)  # the run is under way: a cloud that (re)starts now joins it mid-run
     try:
         return twin.run()
     finally:

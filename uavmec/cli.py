@@ -152,12 +152,16 @@ def cmd_twin(args: argparse.Namespace) -> int:
 
 
 def cmd_cloud(args: argparse.Namespace) -> int:
-    from cloud.service import serve_cloud
+    from cloud.service import CloudOptions, serve_cloud
 
     _service_setup()
+    if args.checkpoint_every < 1:
+        raise ValueError("--checkpoint-every must be >= 1")
+    cloud = CloudOptions(load_model=args.load_model, save_model=args.save_model, checkpoint=args.checkpoint,
+                         checkpoint_every=args.checkpoint_every)
     opts, bus = _open_bus(args, "cloud")
     with bus:
-        serve_cloud(opts, bus, args.load_model, args.save_model)
+        serve_cloud(opts, bus, cloud)
         time.sleep(0.3)
     return 0
 
@@ -188,10 +192,12 @@ def cmd_up(args: argparse.Namespace) -> int:
     configure_torch(1)
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
+    if args.checkpoint_every < 1:
+        raise ValueError("--checkpoint-every must be >= 1")
     opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
                      realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
-                     mavlink_key=args.mavlink_key, secure=args.secure)
+                     mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every)
     summary = up(scenario_from_args(args), opts)
     print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
           f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
@@ -292,6 +298,8 @@ def build_parser() -> argparse.ArgumentParser:
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
     upp.add_argument("--answer-timeout", type=float, default=120.0,
                      help="lock-step: seconds every service waits for an answer before going on without it")
+    upp.add_argument("--checkpoint-every", type=int, default=50, metavar="STEPS",
+                     help="path steps between the cloud's crash checkpoints (OUT/cloud.ckpt; default 50)")
     upp.add_argument("--secure", action="store_true",
                      help="secure profile: a router with user/password authentication and access control "
                           "(each service may publish only its own keys), MAVLink signing on; files in OUT/secure")
@@ -325,6 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_timing_args(cl)
     cl.add_argument("--load-model", type=Path, help="DQN checkpoint to start from")
     cl.add_argument("--save-model", type=Path, help="write the DQN checkpoint at the end")
+    cl.add_argument("--checkpoint", type=Path, metavar="FILE",
+                    help="crash checkpoint: the learner's state every --checkpoint-every path steps; a cloud "
+                         "restarted into the run under way resumes from it")
+    cl.add_argument("--checkpoint-every", type=int, default=50, metavar="STEPS",
+                    help="path steps between crash checkpoints (default 50)")
     cl.set_defaults(func=cmd_cloud)
 
     ag = sub.add_parser("agent", help="one UAV's companion computer")

@@ -36,8 +36,10 @@ from uavmec.runlog import summarize, write_outputs
 from uavmec.secure import OBSERVER, Profile, service_users, write_profile
 
 log = logging.getLogger("uavmec.up")
-MAX_AGENT_RESTARTS = 3
-"""per agent and run."""
+MAX_RESTARTS = 3
+"""per agent or cloud and run."""
+RESTARTABLE = ("cloud", "agent-")
+"""the services `up` starts again when they die (the twin is not: it cannot resume a run)."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,8 @@ class UpOptions:
     """MAVLink 2 signing key file for the twin and every agent."""
     agent_args: tuple[tuple[str, ...], ...] = ()
     """more arguments for agent i alone (agent_args[i]), e.g. its flight controller's address."""
+    checkpoint_every: int = 50
+    """path steps between the cloud's crash checkpoints (OUT/cloud.ckpt; a restarted cloud resumes from it)."""
     secure: bool = False
     """the secure profile (uavmec.secure): a router with authentication and access control on
     loopback, every service a client with its own credentials, MAVLink signing on."""
@@ -95,7 +99,8 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
             "--alloc", r.alloc, *mode, *endpoint_args[0]]
     if not r.learn:
         twin.append("--eval")
-    cloud = ["cloud", *run_id, *mode, *endpoint_args[1]]
+    cloud = ["cloud", *run_id, *mode, *endpoint_args[1], "--checkpoint", str(opts.out / "cloud.ckpt"),
+             "--checkpoint-every", str(opts.checkpoint_every)]
     if r.load_model is not None:
         cloud += ["--load-model", str(r.load_model)]
     if r.save_model is not None:
@@ -161,13 +166,13 @@ def _stopping_on_error(children: list[Child]) -> Iterator[None]:
 
 def _mind(children: list[Child], restarts: collections.Counter[str], cmd: list[str], out: Path,
           env: dict[str, str]) -> None:
-    """A service that failed ends the run, except an agent: it is started again (up to
-    MAX_AGENT_RESTARTS times), rejoins at the next path step with the latest weights, and the twin
-    hands its queue back (twin.ledger)."""
+    """A service that failed ends the run, except an agent or the cloud: it is started again (up to
+    MAX_RESTARTS times). An agent rejoins at the next path step with the latest weights and the twin
+    hands its queue back (twin.ledger); the cloud resumes from its checkpoint at the next path step."""
     for i, c in enumerate(children):
         if c.proc.poll() in (None, 0):
             continue
-        if not c.name.startswith("agent-") or restarts[c.name] >= MAX_AGENT_RESTARTS:
+        if not c.name.startswith(RESTARTABLE) or restarts[c.name] >= MAX_RESTARTS:
             raise RuntimeError(f"{c.name} exited with code {c.proc.returncode}; see {out}/logs/{c.name}.log")
         restarts[c.name] += 1
         log.warning("%s exited with code %s: restarting it (%d)", c.name, c.proc.returncode, restarts[c.name])
@@ -256,6 +261,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
         mail.on_message = on_message
         for key in (keys.world_slot, keys.uav("*", "telemetry"), keys.done, keys.urgency_map, keys.health_all):
             bus.subscribe(key)
+        bus.watch_liveliness()
         try:
             for name, argv in service_commands(opts, scn_path, k, endpoint_args).items():
                 children.append(_start(name, cmd, argv, out, env))
@@ -265,9 +271,11 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
                 _mind(children, restarts, cmd, out, env)
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s")
-            # Let the services finish (the cloud saves its model) before stopping them.
+            # Let the services finish (the cloud saves its model) before stopping them; a restarted
+            # one that has not joined yet (no token) has nothing to finish.
             end = time.monotonic() + 60.0
-            while any(c.proc.poll() is None for c in children if c.name not in first) and time.monotonic() < end:
+            while any(c.proc.poll() is None and (not restarts[c.name] or c.name in bus.live())
+                      for c in children if c.name not in first) and time.monotonic() < end:
                 mail.pump(0.05)  # the services' final Health reports (rejected inputs) arrive meanwhile
         finally:
             bar.close()
@@ -280,6 +288,8 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             "runtime": "distributed", "mode": "realtime" if opts.realtime else "lockstep", "run_id": opts.run_id}
     summary = summarize(lg, books, meta, wall)
     summary.update(asm.service_figures())  # agent restarts show as agent_rejoins (the twin counts them)
+    if restarts:  # only `up` knows (a report from a recording has the rest)
+        summary["service_restarts"] = dict(sorted(restarts.items()))
     grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
     import numpy as np
 

@@ -27,6 +27,7 @@ class RunAssembler:
         self.seen_tel = np.zeros((slots, uavs), dtype=bool)
         self.processed = np.zeros(uavs, dtype=np.int64)
         self.offloaded = np.zeros(uavs, dtype=np.int64)
+        self.fallbacks = 0
         self.done: RunDone | None = None
         self.urgency_map: UrgencyMap | None = None
         self.health: dict[str, Health] = {}
@@ -55,6 +56,10 @@ class RunAssembler:
             out["restored_bits"] = twin.counters.get("restored_bits", 0)
         if cloud is not None and "grad_steps" in cloud.counters:  # as `uavmec sim` reports it
             out["train_steps"] = cloud.counters["grad_steps"]
+        if cloud is not None and cloud.counters.get("resumed_at_step"):  # a restarted cloud's last run
+            out["cloud_resumed_at_step"] = cloud.counters["resumed_at_step"]
+            out["cloud_resumed_grad_steps"] = cloud.counters.get("resumed_grad_steps", 0)
+        out["fallback_slots"] = self.fallbacks  # served by the agents' safe rule: no allocation in time
         return out
 
     def rejected_inputs(self) -> dict[str, dict[str, int]]:
@@ -84,6 +89,7 @@ class RunAssembler:
         lg.f_hz[t, k], lg.p_w[t, k], lg.share[t, k] = m.f_hz, m.p_w, m.share
         self.processed[k] += m.processed_bits
         self.offloaded[k] += m.offloaded_bits
+        self.fallbacks += m.alloc_source == "fallback"
         self.seen_tel[t, k] = True
 
     def on_done(self, m: RunDone) -> None:

@@ -22,7 +22,7 @@ import secrets
 from pathlib import Path
 from typing import Any
 
-from protocol.keys import agent_service
+from protocol.keys import CLOCK, agent_service
 
 OBSERVER = "observer"
 AGENT_TOPICS = ("action", "telemetry", "experience", "pose")
@@ -59,7 +59,7 @@ def access_control(users: list[str]) -> dict[str, Any]:
     for user in users:
         puts, answers = own_keys(user)
         names = [f"{user}-alive"]
-        alive = ["recorder", "launcher", "replay"] if user == OBSERVER else [user]
+        alive = {OBSERVER: ["recorder", "launcher", "replay"], "twin": ["twin", CLOCK]}.get(user, [user])
         rules.append({"id": f"{user}-alive", "permission": "allow", "flows": ["ingress"],
                       "messages": ["liveliness_token"], "key_exprs": [f"uavmec/*/alive/{a}" for a in alive]})
         if puts:

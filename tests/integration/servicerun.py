@@ -48,3 +48,64 @@ class Services:
 
     def describe(self, names: Iterable[str]) -> str:
         return "\n".join(f"--- {n} ---\n{self.log(n)[-3000:]}" for n in names)
+
+
+def service_pid(run_id: str, service: str, uav: int | None = None) -> int | None:
+    """The PID of `uavmec <service> ... --run-id <run_id>` (an agent: with `--id <uav>`), from /proc."""
+    for p in Path("/proc").iterdir():
+        if not p.name.isdigit():
+            continue
+        try:
+            words = [w.decode() for w in (p / "cmdline").read_bytes().split(b"\0") if w]
+        except OSError:
+            continue
+        if service in words and run_id in words and (uav is None or words[words.index("--id") + 1] == str(uav)):
+            return int(p.name)
+    return None
+
+
+def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tuple[int, str, int | None]],
+               timeout_s: float = 200) -> tuple[int, str, Path]:
+    """`uavmec up` through a router on loopback; for each (slot, service, uav) of `kills`, once the
+    twin's clock passes that slot, SIGKILL the service (an agent: uav's), as a crash would. Returns
+    up's exit code, its stderr and its output folder."""
+    import json
+    import signal
+
+    import zenoh
+
+    from uavmec.bus import Endpoints, free_port
+
+    out, locator = tmp_path / "up", f"tcp/127.0.0.1:{free_port()}"
+    services = Services(tmp_path / "logs")
+    seen: list[int] = []
+    up = None
+    try:
+        services.start("router", ["router", "--listen", locator])
+        with zenoh.open(Endpoints(mode="client", connect=(locator,)).config()) as watcher:
+            sub = watcher.declare_subscriber(f"uavmec/{run_id}/twin/slot",
+                                             lambda s: seen.append(json.loads(s.payload.to_bytes())["slot"]))
+            up = subprocess.Popen([*uavmec_command(), "up", *up_args, "--connect", locator, "--run-id", run_id,
+                                   "--out", str(out), "--no-pictures", "--quiet"], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True)
+            deadline = time.monotonic() + timeout_s
+            for slot, service, uav in sorted(kills, key=lambda k: k[0]):
+                while not seen or max(seen) < slot:
+                    assert up.poll() is None and time.monotonic() < deadline, up.communicate()[1][-3000:]
+                    time.sleep(0.05)
+                pid = service_pid(run_id, service, uav)
+                assert pid is not None, f"no {service} process of run {run_id}"
+                os.kill(pid, signal.SIGKILL)
+            _, err = up.communicate(timeout=timeout_s)
+            del sub
+    finally:
+        if up is not None and up.poll() is None:
+            up.kill()
+        services.stop()
+    return up.returncode, err, out
+
+
+def books_imbalance(summary: dict[str, int]) -> int:
+    """generated - (sensor buffers + edge queues + processed + offloaded): 0 when no bit was lost."""
+    return summary["generated_bits"] - (summary["sensor_buffer_bits"] + summary["queue_bits_end"]
+                                        + summary["processed_bits"] + summary["offloaded_bits"])

@@ -1,0 +1,86 @@
+"""Services killed mid-run (SIGKILL, as a crash) under `uavmec up`, which starts them again.
+
+- An agent: the run goes on, its UAV holds position; it rejoins with the latest weights and its
+  queue (the twin hands it back).
+- The cloud: the agents fly on their last weights and serve their queues by the safe rule; the
+  restarted cloud resumes its learner from the last crash checkpoint (networks, Adam, counters,
+  replay memory) and rejoins at the next path step.
+No bit is lost: the accounting identity holds over the whole run, the crashed UAV's queue included.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from servicerun import books_imbalance, up_killing
+
+from uavmec.runlog import RunLog
+
+pytestmark = pytest.mark.timeout(300)
+ARGS = ["--uavs", "2", "--policy", "dqn", "--checkpoint-every", "4"]
+SPS = 5  # slots per path step (SPEC default)
+
+
+def _summary(code: int, err: str, out: Path) -> dict[str, Any]:
+    assert code == 0, err[-3000:]
+    s: dict[str, Any] = json.loads((out / "summary.json").read_text())
+    assert books_imbalance(s) == 0 and s["books_balanced"], books_imbalance(s)
+    return s
+
+
+def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, killed_step: int) -> None:
+    assert "cloud exited with code -9: restarting it (1)" in err, err[-2000:]
+    assert s["service_restarts"]["cloud"] == 1, s
+    cloud = (out / "logs" / "cloud.log").read_text()
+    found = re.search(rf"resuming run {run_id} from the checkpoint of step (\d+) \((\d+) grad steps, (\d+) samples\)",
+                      cloud)
+    assert found is not None, cloud[-3000:]
+    step, grad, samples = map(int, found.groups())
+    # the last checkpoint before the kill (every 4 steps), with the learning done by then
+    assert killed_step - 8 <= step <= killed_step and step % 4 == 0, (step, killed_step)
+    assert grad > 0 and samples >= 2 * step - 4, (grad, samples)
+    assert s["cloud_resumed_grad_steps"] == grad and s["cloud_resumed_at_step"] > killed_step, s
+    assert s["train_steps"] > grad, s  # the resumed learner went on learning
+    assert s["fallback_slots"] > 0, s  # the agents' safe rule while the cloud was gone
+    log = RunLog.load_npz(out / "runlog.npz")
+    first = s["cloud_resumed_at_step"] * SPS
+    assert (log.share[first:] > 0).any(), "the resumed cloud grants band again"
+    assert (log.share[(killed_step + 1) * SPS:first].sum(axis=1) == 0).any(), "no band while it was gone"
+    assert np.isfinite(log.urgency).all()
+
+
+def test_agent_and_cloud_crash_realtime(tmp_path: Path) -> None:
+    slots, agent_at, cloud_at = 280, 40, 140
+    code, err, out = up_killing(tmp_path, "crash", [*ARGS, "--slots", str(slots), "--realtime", "--speed", "4"],
+                                [(agent_at, "agent", 1), (cloud_at, "cloud", None)])
+    s = _summary(code, err, out)
+    # the agent
+    assert s["agent_rejoins"] == 1 and s["service_restarts"]["agent-1"] == 1, s
+    assert "agent-1 exited with code -9: restarting it (1)" in err, err[-2000:]
+    twin = (out / "logs" / "twin.log").read_text()
+    assert "agent 1 (re)joins at slot" in twin, twin[-2000:]
+    assert s["restored_bits"] > 0, s  # the queue the killed agent held, handed to its successor
+    log = RunLog.load_npz(out / "runlog.npz")
+    assert log.slots == slots and (log.collected_bits[agent_at + 20:cloud_at, 1] > 0).any()  # it collects again
+    # the cloud
+    _check_cloud_resumed(s, err, out, "crash", cloud_at // SPS)
+
+
+def test_cloud_crash_lockstep(tmp_path: Path) -> None:
+    """Lock-step does not stall on a cloud that is gone: the agents stop waiting for it when its
+    liveliness token goes, and wait for it again once its PolicyReady comes back."""
+    slots, cloud_at = 2800, 125  # without a cloud the run goes on fast: room for it to come back (~8 s)
+    code, err, out = up_killing(tmp_path, "lockcrash", [*ARGS, "--slots", str(slots), "--answer-timeout", "60"],
+                                [(cloud_at, "cloud", None)])
+    s = _summary(code, err, out)
+    _check_cloud_resumed(s, err, out, "lockcrash", cloud_at // SPS)
+    for k in range(2):
+        agent = (out / "logs" / f"agent-{k}.log").read_text()
+        assert "no cloud: safe allocation" in agent and "the cloud serves again" in agent, agent[-2000:]
+    print(f"lock-step cloud crash: resumed at step {s['cloud_resumed_at_step']}, {s['fallback_slots']} fallback "
+          f"slots, {s['wall_s']:.1f} s")
