@@ -102,8 +102,13 @@ class Twin:
 
     def _on_message(self, topic: str, msg: object) -> None:
         if topic == "uav/*/telemetry" and isinstance(msg, AgentTelemetry):
+            # Latest-only in the mailbox: the ledger tells a repeated, old or not-yet-run slot.
             with self.ledger_lock:
-                self.ledger.reported(msg.uav_id, msg.slot, msg.queue_bits)
+                refused = self.ledger.reported(msg.uav_id, msg.slot, msg.queue_bits)
+            if refused is not None:
+                self.bus.reject(refused, f"telemetry of uav {msg.uav_id} slot {msg.slot} (twin at slot "
+                                         f"{self.state.slot})")
+                return
             if self.mav is not None:
                 self.mav.on_agent(msg.uav_id, msg.power_w, msg.queue_bits)
 

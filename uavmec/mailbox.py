@@ -2,8 +2,9 @@
 
 A service never acts on arrival order: it asks for "the telemetry of slot t from UAV k" and waits
 until it is there. Inputs are rejected (counted by kind on the bus) when they do not decode, name a
-UAV the run does not have, disagree with their key, repeat an entry already filed, or come for a
-slot or step the service has already finished.
+UAV the run does not have, disagree with their key, repeat an entry filed and not yet finished
+(taken or not), or come for a slot or step the service has already finished; weight blobs, when
+they repeat the newest version heard or are older than it.
 """
 
 from __future__ import annotations
@@ -37,9 +38,14 @@ class Mailbox:
         self.routes = routes
         self.uavs = uavs
         self.box: dict[str, dict[tuple[int, int], Message]] = {t: {} for t in routes}
+        # Entries taken out of the box but not yet done with: a repeat of one is a duplicate still
+        # (filed again it would run `on_message` again, e.g. count a collection's bits twice).
+        self.taken: dict[str, set[tuple[int, int]]] = {t: set() for t in routes}
         self.latest: dict[str, Message] = {}
         self.floor: dict[str, int] = dict.fromkeys(routes, 0)
         self.weights: Weights | None = None
+        self.weights_heard = -1
+        """the newest weights version filed from the subscription (the cloud publishes each once, in order)."""
         self.on_message: Callable[[str, Message], None] | None = None
 
     def set_uavs(self, uavs: int) -> None:
@@ -82,7 +88,7 @@ class Mailbox:
                 self.bus.reject("stale", f"{topic} {route.by} {idx} is already done")
                 return
             slot = self.box[topic]
-            if (idx, uav) in slot:
+            if (idx, uav) in slot or (idx, uav) in self.taken[topic]:
                 self.bus.reject("duplicate", f"{topic} {route.by} {idx} uav {uav} repeated")
                 return
             slot[(idx, uav)] = msg
@@ -95,6 +101,12 @@ class Mailbox:
         except ProtocolError as err:
             self.bus.reject(err.kind, f"{item.key}: {err}")
             return
+        if header.version <= self.weights_heard:
+            kind = "duplicate" if header.version == self.weights_heard else "stale"
+            self.bus.reject(kind, f"{item.key}: weights v{header.version}, v{self.weights_heard} heard already")
+            return
+        self.weights_heard = header.version
+        # The newest version may have come another way already (an agent asks for the weights at start).
         if self.weights is None or header.version > self.weights.header.version:
             self.weights = Weights(header, payload)
 
@@ -107,7 +119,11 @@ class Mailbox:
         return all((index, u) in box for u in uavs)
 
     def take(self, topic: str, index: int, uav: int = -1) -> Any:
-        return self.box[topic].pop((index, uav), None)
+        """Remove the entry from the box; repeats of it stay refused until `done_with` its index."""
+        msg = self.box[topic].pop((index, uav), None)
+        if msg is not None:
+            self.taken[topic].add((index, uav))
+        return msg
 
     def done_with(self, topic: str, index: int) -> None:
         """Entries of `topic` up to `index` are finished: drop them, and reject late ones from now on."""
@@ -115,6 +131,7 @@ class Mailbox:
         box = self.box[topic]
         for key in [k for k in box if k[0] <= index]:
             del box[key]
+        self.taken[topic] = {k for k in self.taken[topic] if k[0] > index}
 
     def wait(self, ready: Callable[[], bool], timeout_s: float, *, idle: Callable[[], None] | None = None) -> bool:
         """Pump until `ready()` or the timeout; `idle` runs between polls (liveliness changes etc.)."""

@@ -2,29 +2,40 @@
 
 - `uavmec up` in lock-step gives `uavmec sim`'s run, slot for slot, with learning on (peers, the
   embedded default).
-- The same through a Zenoh router with client sessions, while a stranger injects malformed and
-  out-of-range messages into the run's key space: every service keeps running, counts what it
-  refused, and the run's results stay equal to the clean reference.
+- The same through a Zenoh router with client sessions, while a stranger injects malformed, oversized,
+  wrong-version, non-finite, spoofed and unknown-UAV messages into the run's key space, and puts
+  again every message it hears of the run (duplicates) and old ones later (replays, weight blobs
+  included): every service keeps running, counts each refusal by kind, and the run's results stay
+  equal to the clean reference.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import queue
+import re
+import struct
 import subprocess
+import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
 import zenoh
 
 from servicerun import Services
+from protocol.codec import MAX_GRID_JSON_BYTES, MAX_JSON_BYTES
 from uavmec.bus import Endpoints, free_port
+from uavmec.config import Fleet
 from uavmec.launcher import uavmec_command
 
 pytestmark = pytest.mark.timeout(240)
+SLOTS_PER_STEP = Fleet().slots_per_step
 
-ARGS = ["--uavs", "3", "--seed", "7", "--policy", "dqn", "--no-pictures", "--quiet"]
+UAVS = 3
+ARGS = ["--uavs", str(UAVS), "--seed", "7", "--policy", "dqn", "--no-pictures", "--quiet"]
 
 
 def _sim(out: Path, slots: int) -> None:
@@ -69,16 +80,117 @@ def _wait_for_text(services: Services, name: str, text: str, timeout_s: float) -
         time.sleep(0.05)
 
 
+OVERSIZED = b'{"schema_version":1,"pad":"' + b"x" * MAX_JSON_BYTES + b'"}'
 BAD = {  # key below the run root -> payload; each must be refused with the kind named
     "cloud/alloc": [b"\x00\xff not json", b'{"schema_version":99,"slot":1}',
                     b'{"schema_version":1,"slot":2,"scheme":"lyapunov","f_hz":[1e999,1,1],"p_w":[0,0,0],'
-                    b'"share":[0.3,0.3,0.3],"live":[true,true,true],"objective":0}'],
+                    b'"share":[0.3,0.3,0.3],"live":[true,true,true],"objective":0}', OVERSIZED],
     "uav/1/telemetry": [b'{"schema_version":1,"slot":3,"uav_id":2}'],  # uav 2's data under uav 1's key
+    "uav/0/telemetry": [OVERSIZED],
     "uav/2/action": [b'{"schema_version":1,"step":1,"uav_id":2,"action":42,"target_x_m":0,"target_y_m":0,'
                      b'"epsilon":0,"weights_version":0}'],
     "uav/9/action": [b'{"schema_version":1,"step":1,"uav_id":9,"action":0,"target_x_m":1,"target_y_m":1,'
                      b'"epsilon":0,"weights_version":0}'],  # a UAV the run does not have
+    "uav/0/action": [OVERSIZED],
+    "uav/0/square": [b"[" * (MAX_GRID_JSON_BYTES + 1)],  # over a grid message's cap
 }
+COPIED = ("cloud/alloc", "cloud/policy", "cloud/weights", "twin/slot", "uav/*/collect", "uav/*/square",
+          "uav/*/action", "uav/*/telemetry", "uav/*/experience")
+"""what the stranger hears of the run and puts again: every message at once (a duplicate), and
+old ones later (a replay)."""
+REPLAY_AGE_SLOTS = 15
+"""a replayed message is this many slots older than the twin's clock: every service is done with it."""
+QUIET_SLOTS = 25
+"""no copies in the run's last slots: what is put must reach its services before their last report."""
+
+
+def hearers(rel: str, uavs: int) -> list[str]:
+    """The services subscribed to a key below the run root (serve_twin, serve_cloud, serve_agent)."""
+    if rel.startswith("cloud/"):  # alloc, policy, weights
+        return [f"agent-{i}" for i in range(uavs)]
+    if rel == "twin/slot":
+        return ["cloud"]
+    _, k, topic = rel.split("/")
+    return {"collect": [f"agent-{k}"], "square": [f"agent-{k}"], "action": ["twin"],
+            "telemetry": ["twin", "cloud"], "experience": ["cloud"]}[topic]
+
+
+class Copier:
+    """A stranger that puts again what it hears of a run: each message at once, some old ones later.
+
+    Counts, per service that hears them, the duplicates and the replays it put.
+    """
+
+    def __init__(self, session: zenoh.Session, run_id: str, slots: int, uavs: int) -> None:
+        self.session, self.root, self.slots, self.uavs = session, f"uavmec/{run_id}", slots, uavs
+        self.now = -1  # the twin's clock as heard
+        self.heard: queue.Queue[tuple[str, bytes]] = queue.Queue()
+        self.old: dict[bool, list[tuple[str, bytes, int]]] = {False: [], True: []}  # by "is a weight blob"
+        self.replayed: Counter[bool] = Counter()
+        self.versions: list[int] = []  # of the weight blobs heard, in order
+        self.dups: Counter[str] = Counter()  # by service that hears them
+        self.replays: Counter[str] = Counter()
+        self.topics: dict[str, set[str]] = {"duplicate": set(), "replay": set()}  # what was copied
+        self.stop = threading.Event()
+        self.subs = [session.declare_subscriber(f"{self.root}/{t}", self._on_sample) for t in COPIED]
+        self.worker = threading.Thread(target=self._run, daemon=True)
+        self.worker.start()
+
+    def put(self, rel: str, payload: bytes) -> None:
+        # BLOCK: as the services publish (a sample dropped on the way would be refused by no one);
+        # REMOTE: our own subscribers do not hear it (they would copy the copies).
+        self.session.put(f"{self.root}/{rel}", payload, congestion_control=zenoh.CongestionControl.BLOCK,
+                         allowed_destination=zenoh.Locality.REMOTE)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        if key.endswith("/twin/slot"):
+            self.now = max(self.now, json.loads(payload)["slot"])
+        self.heard.put((key[len(self.root) + 1:], payload))
+
+    def _index(self, rel: str, payload: bytes) -> int:
+        if rel == "cloud/weights":
+            (n,) = struct.unpack("<I", payload[4:8])
+            return int(json.loads(payload[8:8 + n])["version"])
+        msg = json.loads(payload)
+        return int(msg["slot"]) if "slot" in msg else int(msg["step"]) * SLOTS_PER_STEP
+
+    def _copy(self, rel: str, payload: bytes, replay: bool) -> None:
+        self.put(rel, payload)
+        self.topics["replay" if replay else "duplicate"].add(re.sub(r"^uav/\d+/", "uav/*/", rel))
+        for name in hearers(rel, self.uavs):
+            (self.replays if replay else self.dups)[name] += 1
+
+    def _run(self) -> None:
+        while not self.stop.is_set():
+            try:
+                rel, payload = self.heard.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if self.now >= self.slots - QUIET_SLOTS:
+                continue
+            index = self._index(rel, payload)
+            weights = rel == "cloud/weights"
+            if weights:
+                self.versions.append(index)
+            self.old[weights].append((rel, payload, index))
+            if not weights or index % 3 == 0:  # weight blobs are megabytes: a few are enough
+                self._copy(rel, payload, replay=False)
+            # Replay the oldest message every service is done with; a weight blob older than the one
+            # before the newest (every agent holds that one: it acted on it before the newest was made).
+            before_newest = self.versions[-2] if len(self.versions) > 1 else -1
+            for w, below in ((False, self.now - REPLAY_AGE_SLOTS + 1), (True, before_newest)):
+                hist, i = self.old[w], self.replayed[w]
+                if i < len(hist) and hist[i][2] < below:
+                    self.replayed[w] += 1
+                    if not w or hist[i][2] % 3 == 0:
+                        self._copy(hist[i][0], hist[i][1], replay=True)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.worker.join(timeout=10)
+        for s in self.subs:
+            s.undeclare()
 
 
 def test_router_clients_and_bad_input(tmp_path: Path) -> None:
@@ -97,21 +209,20 @@ def test_router_clients_and_bad_input(tmp_path: Path) -> None:
         conf = Endpoints(mode="client", connect=(locator,)).config()
         sent = 0
         with zenoh.open(conf) as session:
-            started = []
-            sub = session.declare_subscriber(f"uavmec/{run_id}/twin/slot", lambda s: started.append(1))
+            copier = Copier(session, run_id, slots, UAVS)
             deadline = time.monotonic() + 120
-            while not started:
+            while copier.now < 0:
                 assert up.poll() is None, up.communicate()[1][-3000:]
                 assert time.monotonic() < deadline, "the run never started"
                 time.sleep(0.05)
             for _ in range(3):  # while the run goes on
                 for rel, payloads in BAD.items():
                     for p in payloads:
-                        session.put(f"uavmec/{run_id}/{rel}", p)
+                        copier.put(rel, p)
                         sent += 1
                 time.sleep(0.2)
             out, err = up.communicate(timeout=200)
-            del sub
+            copier.close()
         assert up.returncode == 0, err[-3000:]
     finally:
         if "up" in locals() and up.poll() is None:
@@ -119,12 +230,24 @@ def test_router_clients_and_bad_input(tmp_path: Path) -> None:
         services.stop()
     _same_run(tmp_path / "sim", tmp_path / "up")
     rejected = json.loads((tmp_path / "up" / "summary.json").read_text())["rejected_inputs"]
-    print(f"sent {sent} bad messages; refused: {rejected}")
-    agents = [rejected.get(f"agent-{k}", {}) for k in range(3)]
+    print(f"sent {sent} bad messages, {sum(copier.dups.values())} duplicates and {sum(copier.replays.values())} "
+          f"replays (as heard: duplicates {dict(copier.dups)}, replays {dict(copier.replays)}); refused: {rejected}")
+    assert copier.topics["duplicate"] == copier.topics["replay"] == set(COPIED), copier.topics
+    agents = [rejected.get(f"agent-{k}", {}) for k in range(UAVS)]
     for a in agents:  # every agent hears cloud/alloc
         assert a.get("malformed", 0) >= 3 and a.get("version", 0) >= 3 and a.get("non_finite", 0) >= 3, rejected
+        assert a.get("oversized", 0) >= 3, rejected
+    assert agents[0]["oversized"] >= 6, rejected  # and its square
     twin = rejected.get("twin", {})
     assert twin.get("range", 0) + twin.get("schema", 0) >= 3 and twin.get("unknown_uav", 0) >= 3, rejected
+    assert twin.get("oversized", 0) >= 6, rejected  # telemetry and action
     cloud = rejected.get("cloud", {})
-    assert cloud.get("spoofed", 0) + cloud.get("schema", 0) >= 3, rejected
+    assert cloud.get("spoofed", 0) + cloud.get("schema", 0) >= 3 and cloud.get("oversized", 0) >= 3, rejected
+    # Every copy is refused once by each service that hears it: as a duplicate while the service holds
+    # the original (or the original, when the copy came first), else as stale. Replays are all stale.
+    for name in ["twin", "cloud", *(f"agent-{k}" for k in range(UAVS))]:
+        got = rejected.get(name, {})
+        assert copier.dups[name] > 0 and copier.replays[name] > 0, (name, copier.dups, copier.replays)
+        assert got.get("duplicate", 0) + got.get("stale", 0) == copier.dups[name] + copier.replays[name], (name, got)
+        assert got.get("stale", 0) >= copier.replays[name] and got.get("duplicate", 0) > 0, (name, got)
     assert not math.isnan(json.loads((tmp_path / "up" / "summary.json").read_text())["mean_urgency"])
