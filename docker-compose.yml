@@ -40,6 +40,7 @@ x-uavmec: &uavmec
 
 x-agent: &agent
   <<: *uavmec
+  restart: on-failure:3  # rejoins at the next path step; the twin hands its queue back
 
 services:
   router:
@@ -62,6 +63,8 @@ services:
     command: >-
       uavmec cloud --run-id ${UAVMEC_RUN_ID:-compose} --connect tcp/router:7447
       --save-model /data/${UAVMEC_RUN_ID:-compose}-model.pt
+      --checkpoint /data/${UAVMEC_RUN_ID:-compose}-cloud.ckpt
+    restart: on-failure:3  # rejoins the run under way from its checkpoint
 
   agent-0:
     <<: *agent

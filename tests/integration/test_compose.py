@@ -62,6 +62,10 @@ def test_compose_file_is_consistent() -> None:
     twin = argvs["twin"]
     assert int(twin[twin.index("--uavs") + 1]) == len(agents)
     assert twin[twin.index("--wait-for") + 1] == "recorder"  # the recorder hears the run from its start
+    # A crashed cloud or agent comes back and rejoins (the cloud from its checkpoint); the twin cannot.
+    for name in ("cloud", *agents):
+        assert str(up[name]["restart"]).startswith("on-failure"), name
+    assert "--checkpoint" in argvs["cloud"] and up["twin"]["restart"] == "no"
     for name, s in services.items():
         assert argvs[name][0] == "uavmec", f"{name}: commands are `uavmec ...` lines"
         # One image, built by the project's Dockerfile.
