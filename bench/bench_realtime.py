@@ -23,9 +23,10 @@ def main() -> int:
     ap.add_argument("--speed", type=float, default=1.0)
     ap.add_argument("--policy", default="dqn")
     ap.add_argument("--sample-s", type=float, default=5.0, help="memory sampling period")
+    ap.add_argument("--weights-every", type=int, default=1, help="path steps between weight broadcasts")
     args = ap.parse_args()
     fig = measure(args.uavs, args.slots, Path(tempfile.mkdtemp(prefix="bench-rt-")), speed=args.speed,
-                  policy=args.policy, sample_s=args.sample_s)
+                  policy=args.policy, sample_s=args.sample_s, up_args=("--weights-every", str(args.weights_every)))
     if fig.returncode != 0:
         print(fig.stderr[-3000:], file=sys.stderr)
         return 1

@@ -53,6 +53,10 @@ class CloudOptions:
     """the crash checkpoint: written every `checkpoint_every` path steps, resumed from on a restart."""
     checkpoint_every: int = 50
     """path steps between crash checkpoints."""
+    weights_every: int = 1
+    """path steps between weight broadcasts (1: the agents act on the newest weights, as `uavmec sim`;
+    more: the actors lag the learner by up to that many steps, for less traffic: a K=32 real-time run
+    sends a 6.7 MB blob to every agent at each broadcast)."""
 
 
 class Cloud:
@@ -62,8 +66,8 @@ class Cloud:
                  cloud_opts: CloudOptions | None = None) -> None:
         self.scn, self.meta, self.opts, self.bus = scn, meta, opts, bus
         self.copts = cloud_opts = cloud_opts or CloudOptions()
-        if cloud_opts.checkpoint_every < 1:
-            raise ValueError(f"checkpoint_every must be >= 1, got {cloud_opts.checkpoint_every}")
+        if min(cloud_opts.checkpoint_every, cloud_opts.weights_every) < 1:
+            raise ValueError(f"checkpoint_every and weights_every must be >= 1: {cloud_opts}")
         self.k = scn.fleet.count
         self.keys = bus.keys
         self.mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "twin/done": Route(RunDone, None),
@@ -109,10 +113,11 @@ class Cloud:
     # -- learning --------------------------------------------------------------------------------
     def publish_weights(self, step: int) -> None:
         """The online weights, if a gradient step changed them since they were last published (or
-        this cloud has published none yet), versioned by the path step."""
+        this cloud has published none yet) and it is a broadcast step, versioned by the path step."""
         if self.learner is None:
             return
-        if self.learner.grad_steps != self.published_grad_steps or self.published_version < 0:
+        due = step % self.copts.weights_every == 0 and self.learner.grad_steps != self.published_grad_steps
+        if due or self.published_version < 0:
             self.weights_blob = encode_weights(step, weights_payload(self.learner.online), RAW_FORMAT)
             self.bus.publish_bytes(self.keys.weights, self.weights_blob)
             self.published_version, self.published_grad_steps = step, self.learner.grad_steps
@@ -163,18 +168,16 @@ class Cloud:
     def learn(self, step: int) -> None:
         """Make sure the gradient step for `step` (on the experiences of step - 1) has been taken.
 
-        Lock-step waits for every live agent's experience. Real time waits for them until the clock of
-        the step's first slot: the agents send them when the twin publishes the step's squares, a slot
-        period before that (taking only what had come by the end of the previous step lost nearly all).
+        Lock-step waits for every live agent's experience. Real time is called a path step late
+        (`run`) and takes what is there: the experiences of step - 1 came during step `step`, and
+        their gradient step ran in the background then, started by the message hook.
         The wait files messages, whose hook may itself start the step: hence the predicate.
         """
         assert step == self.next_learn_step, (step, self.next_learn_step)
         ta = time.monotonic()
         topic = "uav/*/experience"
         if self.opts.realtime:
-            first = step * self.scn.fleet.slots_per_step
-            self.mail.wait(lambda: self.start_training() or self.mail.get("twin/slot", first) is not None,
-                           2 * self.scn.slot_s / self.opts.speed)
+            self.mail.drain()
         elif not self.mail.wait(self.start_training, self.opts.answer_timeout_s):
             log.warning("cloud: %s %d incomplete after %.0f s", topic, step - 1, self.opts.answer_timeout_s)
         if not self.start_training(partial=True):  # nobody answered in time: no gradient step
@@ -280,7 +283,8 @@ class Cloud:
                                f"{self.opts.join_timeout_s:.0f} s")
         if "twin/done" in self.mail.latest:
             log.warning("cloud: run %s ended before this cloud could rejoin it", self.meta.run_id)
-            return -(-self.meta.slots // sps)
+            self.next_learn_step = -(-self.meta.slots // sps) + 1  # nothing left to learn
+            return self.next_learn_step
         step = min(s for s, _ in self.mail.box["twin/slot"]) // sps + 1
         self.mail.done_with("twin/slot", step * sps - 1)
         self.mail.done_with("uav/*/telemetry", step * sps - 2)
@@ -299,18 +303,22 @@ class Cloud:
         """Allocate every slot from `first_step`'s first to the run's end; learn and publish the policy
         at every path step."""
         sps = self.scn.fleet.slots_per_step
+        # Real time never holds the slot clock for learning: the gradient step on the experiences of
+        # step s - 1 runs in the background during step s and its weights act from step s + 1.
+        lag = 1 if self.opts.realtime else 0
         for slot in range(first_step * sps, self.meta.slots):
             if slot % sps == 0:
                 step = slot // sps
-                if self.learning and step > 0:
-                    self.learn(step)
+                if self.learning and step - lag >= max(1, self.next_learn_step):
+                    self.learn(step - lag)
                 self.policy_ready(step)
                 self.checkpoint(step)
             self.allocate(slot)
             if slot % 100 == 0:
                 self.health(slot)
-        if self.learning and first_step * sps < self.meta.slots:
-            self.learn(-(-self.meta.slots // sps))  # the last step's transition, as the engine does
+        if self.learning:  # up to the last step's transition, as the engine does
+            for step in range(max(1, self.next_learn_step), -(-self.meta.slots // sps) + 1):
+                self.learn(step)
         if self.copts.save_model is not None and self.learner is not None:
             self.learner.save(self.copts.save_model)
         if self.writer is not None:

@@ -155,10 +155,9 @@ def cmd_cloud(args: argparse.Namespace) -> int:
     from cloud.service import CloudOptions, serve_cloud
 
     _service_setup()
-    if args.checkpoint_every < 1:
-        raise ValueError("--checkpoint-every must be >= 1")
+    _at_least_one(args, "checkpoint_every", "weights_every")
     cloud = CloudOptions(load_model=args.load_model, save_model=args.save_model, checkpoint=args.checkpoint,
-                         checkpoint_every=args.checkpoint_every)
+                         checkpoint_every=args.checkpoint_every, weights_every=args.weights_every)
     opts, bus = _open_bus(args, "cloud")
     with bus:
         serve_cloud(opts, bus, cloud)
@@ -192,17 +191,23 @@ def cmd_up(args: argparse.Namespace) -> int:
     configure_torch(1)
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
-    if args.checkpoint_every < 1:
-        raise ValueError("--checkpoint-every must be >= 1")
+    _at_least_one(args, "checkpoint_every", "weights_every")
     opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
                      realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
-                     mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every)
+                     mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every,
+                     weights_every=args.weights_every)
     summary = up(scenario_from_args(args), opts)
     print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
           f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
           f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
     return 0
+
+
+def _at_least_one(args: argparse.Namespace, *names: str) -> None:
+    for name in names:
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
 
 
 def _endpoints_of(args: argparse.Namespace) -> Endpoints:
@@ -300,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="lock-step: seconds every service waits for an answer before going on without it")
     upp.add_argument("--checkpoint-every", type=int, default=50, metavar="STEPS",
                      help="path steps between the cloud's crash checkpoints (OUT/cloud.ckpt; default 50)")
+    upp.add_argument("--weights-every", type=int, default=1, metavar="STEPS",
+                     help="path steps between the cloud's weight broadcasts (default 1: always the newest)")
     upp.add_argument("--secure", action="store_true",
                      help="secure profile: a router with user/password authentication and access control "
                           "(each service may publish only its own keys), MAVLink signing on; files in OUT/secure")
@@ -338,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "restarted into the run under way resumes from it")
     cl.add_argument("--checkpoint-every", type=int, default=50, metavar="STEPS",
                     help="path steps between crash checkpoints (default 50)")
+    cl.add_argument("--weights-every", type=int, default=1, metavar="STEPS",
+                    help="path steps between weight broadcasts (default 1: agents act on the newest weights; "
+                         "more: less traffic, actors lag the learner)")
     cl.set_defaults(func=cmd_cloud)
 
     ag = sub.add_parser("agent", help="one UAV's companion computer")

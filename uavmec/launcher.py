@@ -65,6 +65,8 @@ class UpOptions:
     """MAVLink 2 signing key file for the twin and every agent."""
     agent_args: tuple[tuple[str, ...], ...] = ()
     """more arguments for agent i alone (agent_args[i]), e.g. its flight controller's address."""
+    weights_every: int = 1
+    """path steps between the cloud's weight broadcasts."""
     checkpoint_every: int = 50
     """path steps between the cloud's crash checkpoints (OUT/cloud.ckpt; a restarted cloud resumes from it)."""
     secure: bool = False
@@ -100,7 +102,7 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
     if not r.learn:
         twin.append("--eval")
     cloud = ["cloud", *run_id, *mode, *endpoint_args[1], "--checkpoint", str(opts.out / "cloud.ckpt"),
-             "--checkpoint-every", str(opts.checkpoint_every)]
+             "--checkpoint-every", str(opts.checkpoint_every), "--weights-every", str(opts.weights_every)]
     if r.load_model is not None:
         cloud += ["--load-model", str(r.load_model)]
     if r.save_model is not None:

@@ -35,6 +35,7 @@ class LoadFigures:
     slots: int
     speed: float
     policy: str
+    up_args: tuple[str, ...] = ()
     wall_s: float = 0.0
     returncode: int = 0
     stdout: str = ""
@@ -43,6 +44,8 @@ class LoadFigures:
     missing: int = 0
     fallbacks: int = 0
     latency_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    late_slots: list[int] = field(default_factory=list)
+    """the slot of every late or missing slot-UAV pair."""
     memory_mb: dict[str, list[float]] = field(default_factory=dict)
     """RSS samples per process (twin, cloud, agent0.., up, router)."""
     summary: dict[str, object] = field(default_factory=dict)
@@ -58,10 +61,13 @@ class LoadFigures:
     def lines(self) -> list[str]:
         tau = 0.5 / self.speed
         out = [f"K={self.uavs} slots={self.slots} speed={self.speed} (tau/speed = {tau * 1e3:.0f} ms) "
-               f"policy={self.policy}: wall {self.wall_s:.0f} s; {self.stdout.strip()}",
+               f"policy={self.policy} {' '.join(self.up_args)}: wall {self.wall_s:.0f} s; {self.stdout.strip()}",
                f"deadline misses: {self.late} late + {self.missing} missing of {self.pairs} slot-UAV pairs "
                f"({100 * self.miss_share:.2f} %); fallback allocations {self.fallbacks}; "
                f"train steps {self.summary.get('train_steps', 0)}"]
+        if self.late_slots:  # where in the path step (5 slots; weights come at its start) the misses fall
+            phase = np.bincount(np.asarray(self.late_slots) % 5, minlength=5)
+            out.append(f"misses by slot of the path step: {phase.tolist()}")
         lat = self.latency_ms
         if len(lat):
             p = np.percentile(lat, [50, 90, 99, 99.9])
@@ -103,9 +109,9 @@ def run_pids(tag: str) -> dict[int, str]:
 
 
 def measure(uavs: int, slots: int, out: Path, *, speed: float = 1.0, policy: str = "dqn",
-            sample_s: float = 5.0) -> LoadFigures:
+            sample_s: float = 5.0, up_args: tuple[str, ...] = ()) -> LoadFigures:
     """Run `uavmec up --realtime` through a router of its own and measure it (see the module doc)."""
-    fig = LoadFigures(uavs, slots, speed, policy)
+    fig = LoadFigures(uavs, slots, speed, policy, up_args)
     locator = f"tcp/127.0.0.1:{free_port()}"
     run_id = f"load-{time.time_ns() % 10**9}"
     router = subprocess.Popen([*uavmec_command(), "router", "--listen", locator], stdout=subprocess.DEVNULL,
@@ -138,7 +144,7 @@ def measure(uavs: int, slots: int, out: Path, *, speed: float = 1.0, policy: str
             session.declare_subscriber(f"uavmec/{run_id}/uav/*/telemetry", on_tel)]
     cmd = [*uavmec_command(), "up", "--uavs", str(uavs), "--slots", str(slots), "--policy", policy,
            "--realtime", "--speed", str(speed), "--connect", locator, "--run-id", run_id, "--out", str(out),
-           "--no-pictures", "--quiet"]
+           "--no-pictures", "--quiet", *up_args]
     t0 = time.monotonic()
     up = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -161,7 +167,10 @@ def measure(uavs: int, slots: int, out: Path, *, speed: float = 1.0, policy: str
         fig.summary = json.loads((out / "summary.json").read_text())
     tau = 0.5 / speed
     expected = [(t, k) for t in range(slots) for k in range(uavs)]
-    fig.latency_ms = np.array([tel_t[x] - collect_t[x] for x in expected if x in tel_t and x in collect_t]) * 1e3
+    timed = [x for x in expected if x in tel_t and x in collect_t]
+    fig.latency_ms = np.array([tel_t[x] - collect_t[x] for x in timed]) * 1e3
     fig.missing = sum(1 for x in expected if x not in tel_t)
     fig.late = int((fig.latency_ms > tau * 1e3).sum())
+    fig.late_slots = sorted([x[0] for x in expected if x not in tel_t]
+                            + [x[0] for x, ms in zip(timed, fig.latency_ms, strict=True) if ms > tau * 1e3])
     return fig

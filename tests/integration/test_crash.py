@@ -41,9 +41,10 @@ def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, ki
                       cloud)
     assert found is not None, cloud[-3000:]
     step, grad, samples = map(int, found.groups())
-    # the last checkpoint before the kill (every 4 steps), with the learning done by then
+    # the last checkpoint before the kill (every 4 steps), with the learning done by then: 2 samples a
+    # step, less the steps an agent was down and (real time) the step whose learning runs behind
     assert killed_step - 8 <= step <= killed_step and step % 4 == 0, (step, killed_step)
-    assert grad > 0 and samples >= 2 * step - 4, (grad, samples)
+    assert grad > 0 and samples >= 2 * step - 8, (grad, samples)
     assert s["cloud_resumed_grad_steps"] == grad and s["cloud_resumed_at_step"] > killed_step, s
     assert s["train_steps"] > grad, s  # the resumed learner went on learning
     assert s["fallback_slots"] > 0, s  # the agents' safe rule while the cloud was gone
