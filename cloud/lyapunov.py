@@ -253,8 +253,9 @@ class _Piece(NamedTuple):
     """Joint problem only: the share just left of the jump, clip(a_c, eps, 1)."""
 
 
-def _response(mu: float, pc: _Piece, eps: float, left: bool = False) -> tuple[FloatArray, float]:
-    """a_k(mu), shape (n,), and d(sum_k a_k)/d mu (for Newton steps).
+def _response(mu: float, pc: _Piece, eps: float, left: bool = False, *,
+              slope_too: bool = False) -> tuple[FloatArray, float]:
+    """a_k(mu), shape (n,), and d(sum_k a_k)/d mu (for Newton steps; 0.0 unless `slope_too`).
 
     a_k(mu) = clip(c_k z/(1-z), eps, 1), the minimiser of h_k(a; mu) = -A_k a ln(1 + c_k/a) + mu a
     over [eps, 1]. On the joint problem it drops to eps once mu passes the jump point s_k (`left`:
@@ -263,11 +264,14 @@ def _response(mu: float, pc: _Piece, eps: float, left: bool = False) -> tuple[Fl
     u = _u_of_m(mu / pc.A)
     sat = pc.c / np.expm1(u)
     a = np.minimum(np.maximum(sat, eps), 1.0)
+    on = None if pc.s is None else ((pc.s >= mu) if left else (pc.s > mu))
+    if on is not None:
+        a = np.where(on, a, eps)
+    if not slope_too:  # only Newton steps use it: the other callers skip its array ops
+        return a, 0.0
     # d a_sat/d mu = -a (1+x)^2 / (A x^2) = -a / (A expm1(-u)^2), where a is not clipped.
     slope = np.where((sat > eps) & (sat < 1.0), -sat / (pc.A * np.expm1(-u) ** 2), 0.0)
-    if pc.s is not None:
-        on = (pc.s >= mu) if left else (pc.s > mu)
-        a = np.where(on, a, eps)
+    if on is not None:
         slope = np.where(on, slope, 0.0)
     return a, float(slope.sum())
 
@@ -307,7 +311,7 @@ def _newton(pc: _Piece, eps: float, budget: float, lo: float, hi: float, mu0: fl
             mu0 = _midpoint(lo, hi)
     mu = mu0
     step_old = step = hi - lo
-    a, slope = _response(mu, pc, eps)
+    a, slope = _response(mu, pc, eps, slope_too=True)
     for _ in range(control.mu_iterations):
         total = float(a.sum())
         err = total - budget
@@ -324,7 +328,7 @@ def _newton(pc: _Piece, eps: float, budget: float, lo: float, hi: float, mu0: fl
         nxt = newton if lo < newton < hi and abs(newton - mu) <= 0.5 * abs(step_old) else _midpoint(lo, hi)
         step_old, step = step, nxt - mu
         mu = nxt
-        a, slope = _response(mu, pc, eps)
+        a, slope = _response(mu, pc, eps, slope_too=True)
     return a, mu
 
 
@@ -533,6 +537,12 @@ def p2b_objective(
         f_in, p_in, a_in = alloc_or_arrays
     k = q.shape[0]
     f, p, a = _vector("f_hz", f_in, k), _vector("p_w", p_in, k), _vector("share", a_in, k)
+    return _objective(f, p, a, q, g, v, w, compute, radio, slot_s)
+
+
+def _objective(f: FloatArray, p: FloatArray, a: FloatArray, q: FloatArray, g: FloatArray, v: float,
+               w: FloatArray, compute: Compute, radio: Radio, slot_s: float) -> float:
+    """`p2b_objective` on validated float64 arrays."""
     served = process_bits(f, compute, slot_s) + offload_bits(a, p, g, radio, slot_s)
     power = compute_power_w(f, compute) + p
     return float(-np.sum(q * served) + v * np.sum(w * power))
@@ -562,7 +572,8 @@ def p2b_lower_bound(
 def _finish(f: FloatArray, p: FloatArray, a: FloatArray, q: FloatArray, g: FloatArray, v: float,
             w: FloatArray, compute: Compute, radio: Radio, slot_s: float, rounds: int,
             mu: float) -> Allocation:
-    obj = p2b_objective((f, p, a), q, g, v, weights=w, compute=compute, radio=radio, slot_s=slot_s)
+    # Inputs were validated by the caller and f, p, a are its float64 arrays: no second check.
+    obj = _objective(f, p, a, q, g, v, w, compute, radio, slot_s)
     if not math.isfinite(obj):
         raise ValueError("queue_bits, gain or V too large: the P2-B objective overflows float64")
     return Allocation(f, p, a, obj, rounds, mu)
