@@ -56,8 +56,9 @@ def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, ki
 
 
 def test_agent_and_cloud_crash_realtime(tmp_path: Path) -> None:
-    slots, agent_at, cloud_at = 280, 40, 140
-    code, err, out = up_killing(tmp_path, "crash", [*ARGS, "--slots", str(slots), "--realtime", "--speed", "4"],
+    # a restarted cloud takes 8-20 s to rejoin here (torch imports): 340 slots of runway at speed 8
+    slots, agent_at, cloud_at = 480, 40, 140
+    code, err, out = up_killing(tmp_path, "crash", [*ARGS, "--slots", str(slots), "--realtime", "--speed", "8"],
                                 [(agent_at, "agent", 1), (cloud_at, "cloud", None)])
     s = _summary(code, err, out)
     # the agent
