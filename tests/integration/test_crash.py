@@ -56,9 +56,11 @@ def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, ki
 
 
 def test_agent_and_cloud_crash_realtime(tmp_path: Path) -> None:
-    # a restarted cloud takes 8-20 s to rejoin here (torch imports): 340 slots of runway at speed 8
-    slots, agent_at, cloud_at = 480, 40, 140
-    code, err, out = up_killing(tmp_path, "crash", [*ARGS, "--slots", str(slots), "--realtime", "--speed", "8"],
+    # A restarted cloud takes 8-20 s to rejoin here (torch imports): 260 slots of runway at speed 4.
+    # (At speed 8 a slot is 62 ms, shorter than a gradient step on a loaded machine: the cloud's answers
+    # came too late for every slot, and the agents served them all by the safe rule.)
+    slots, agent_at, cloud_at = 400, 40, 140
+    code, err, out = up_killing(tmp_path, "crash", [*ARGS, "--slots", str(slots), "--realtime", "--speed", "4"],
                                 [(agent_at, "agent", 1), (cloud_at, "cloud", None)])
     s = _summary(code, err, out)
     # the agent
