@@ -52,16 +52,10 @@ class Services:
 
 def service_pid(run_id: str, service: str, uav: int | None = None) -> int | None:
     """The PID of `uavmec <service> ... --run-id <run_id>` (an agent: with `--id <uav>`), from /proc."""
-    for p in Path("/proc").iterdir():
-        if not p.name.isdigit():
-            continue
-        try:
-            words = [w.decode() for w in (p / "cmdline").read_bytes().split(b"\0") if w]
-        except OSError:
-            continue
-        if service in words and run_id in words and (uav is None or words[words.index("--id") + 1] == str(uav)):
-            return int(p.name)
-    return None
+    from uavmec.loadtest import run_pids
+
+    name = service if uav is None else f"{service}{uav}"
+    return next((pid for pid, n in run_pids(run_id).items() if n == name), None)
 
 
 def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tuple[int, str, int | None]],
