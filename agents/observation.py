@@ -10,13 +10,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from uavmec.config import Area, Learning
+from core.config import Area, Learning
 
 FloatArray = NDArray[np.float64]
 
 
 def cell_centres(centre: FloatArray, learn: Learning) -> tuple[FloatArray, FloatArray]:
-    """Centres of the grid cells along x and y, each shape (B, R) (SPEC §1.7, centred grid)."""
+    """Centres of the grid cells along x and y, each shape (B, R) (MODEL.md §1.7, centred grid)."""
     c = np.asarray(centre, dtype=np.float64).reshape(-1, 2)
     offs = -0.5 * learn.side_m + learn.sight_m * (np.arange(learn.grid) + 0.5)
     return c[:, 0:1] + offs, c[:, 1:2] + offs
@@ -35,7 +35,7 @@ def other_uav_counts(centre: FloatArray, uav_xy: FloatArray, self_id: NDArray[np
 
 
 def inside_area(centre: FloatArray, learn: Learning, area: Area) -> NDArray[np.bool_]:
-    """(B, R, R): cells whose centre lies in the area (SPEC §1.7: the others are 0, no penalty)."""
+    """(B, R, R): cells whose centre lies in the area (MODEL.md §1.7: the others are 0, no penalty)."""
     cx, cy = cell_centres(centre, learn)
     in_x = (cx >= 0.0) & (cx <= area.width_m)
     in_y = (cy >= 0.0) & (cy <= area.height_m)

@@ -6,25 +6,24 @@ position, its own random streams and (for the DQN) the shared network.
 
 from __future__ import annotations
 
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agents.observation import observe
 from agents.planners import greedy_actions, hover_actions, random_actions
-from agents.policy import Policy, epsilon, select_actions
-from uavmec.config import Scenario
-from uavmec.streams import Stream, rng
+from core.choices import PolicyName
+from core.config import Scenario
+from core.qnet import Policy, epsilon, select_actions
+from core.streams import Stream, rng
 
-PolicyName = Literal["dqn", "random", "greedy", "hover"]
-POLICIES: tuple[PolicyName, ...] = ("dqn", "random", "greedy", "hover")
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
 class AgentStreams(NamedTuple):
-    """Agent k's own random streams (DESIGN.md §2), derived from the seed and k alone."""
+    """Agent k's own random streams (ARCHITECTURE.md §2), derived from the seed and k alone."""
 
     exploration: np.random.Generator
     policy: np.random.Generator
@@ -43,11 +42,6 @@ class Choice(NamedTuple):
     """(B, R, R) network input (DQN only; what the replay memory stores)."""
     epsilon: float
     """exploration rate used (0 for policies without exploration)."""
-
-
-def needs_square(policy: PolicyName) -> bool:
-    """Whether the policy reads the sensor data of the UAV's square."""
-    return policy in ("dqn", "greedy")
 
 
 def explore(q: NDArray[np.float32], eps: float, streams: list[AgentStreams]) -> IntArray:

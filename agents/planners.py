@@ -10,8 +10,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.observation import cell_centres, inside_area, other_uav_counts
-from twin.kinematics import HOVER, N_ACTIONS, action_vectors, clip_to_area
-from uavmec.config import Scenario
+from core.config import Scenario
+from core.kinematics import HOVER, N_ACTIONS, action_vectors, clip_to_area
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

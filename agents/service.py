@@ -33,34 +33,35 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from agents.edge import serve
 from agents.mavlink_link import FlightControllerLink
-from agents.pilot import Choice, PolicyName, agent_streams, decide, observation_of
-from agents.policy import RAW_FORMAT, ActingNet, Policy, param_shapes
-from cloud.lyapunov import optimal_frequency
+from agents.pilot import Choice, agent_streams, decide, observation_of
+from core.choices import PolicyName
+from core.config import Scenario
+from core.edge import serve
+from core.kinematics import HOVER, waypoints
+from core.lyapunov import optimal_frequency
+from core.qnet import RAW_FORMAT, ActingNet, Policy, param_shapes
+from core.streams import Stream, rng
+from core.terrain import TerrainMap, altitude_at, make_terrain
 from protocol import mavlink as pm
 from protocol.codec import ProtocolError, decode, decode_weights
 from protocol.keys import agent_service
 from protocol.messages import (
-    QueueHandover,
     AgentAction,
     AgentTelemetry,
     Allocation,
     Collection,
     Experience,
     PolicyReady,
+    QueueHandover,
     RunDone,
     RunMeta,
     SensorSquare,
     pack_array,
 )
-from twin.kinematics import HOVER, waypoints
-from twin.terrain import TerrainMap, altitude_at, make_terrain
-from uavmec.bus import Bus
-from uavmec.config import Scenario
-from uavmec.mailbox import Mailbox, Route
-from uavmec.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
-from uavmec.streams import Stream, rng
+from runtime.bus import Bus
+from runtime.mailbox import Mailbox, Route
+from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
 
 log = logging.getLogger("uavmec.agent")
 POSITION_CHECK_M = 1.0
@@ -168,7 +169,7 @@ class Agent:
                 self.bus.reject(err.kind, f"weights query: {err}")
                 continue
             if self.mail.weights is None or header.version > self.mail.weights.header.version:
-                from uavmec.mailbox import Weights
+                from runtime.mailbox import Weights
 
                 self.mail.weights = Weights(header, payload)
         self.adopt_weights()

@@ -1,6 +1,6 @@
-"""Benchmark of the per-slot allocator `cloud.lyapunov.allocate` against a cvxpy solve of P3-B.
+"""Benchmark of the per-slot allocator `core.lyapunov.allocate` against a cvxpy solve of P3-B.
 
-Realistic instances (SPEC §1.10, §2.1): queues Q_k ~ U[0, 2e6] bits, gains Gamma_k = gam_k g0 (d0/d)^4
+Realistic instances (MODEL.md §1.10, §2.1): queues Q_k ~ U[0, 2e6] bits, gains Gamma_k = gam_k g0 (d0/d)^4
 with gam_k ~ Exp(1) and d ~ U[50, 400] m, V = 6e9. Prints the median over instances of the wall time
 of `allocate` (best of 3 calls per instance) for K = 9 and K = 1000 (targets: <= 1 ms and <= 50 ms)
 and the speed ratio to the cvxpy (CLARABEL) solve of the same instances, both the whole
@@ -22,8 +22,8 @@ import warnings
 
 import numpy as np
 
-from cloud.lyapunov import allocate, optimal_frequency, p2b_objective
-from uavmec.config import Compute, Radio
+from core.config import Compute, Radio
+from core.lyapunov import allocate, optimal_frequency, p2b_objective
 
 TARGET_MS = {9: 1.0, 1000: 50.0}
 

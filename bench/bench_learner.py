@@ -1,4 +1,4 @@
-"""Benchmark of the DQN learner and policy on CPU, one torch thread (DESIGN.md §5).
+"""Benchmark of the DQN learner and policy on CPU, one torch thread (ARCHITECTURE.md §5).
 
 Prints the median wall time of one `Learner.train_step` (batch 32, default Mnih CNN) and of the
 Q-value inference for 9 observations, batched vs 9 separate batch-1 calls, plus whether the two
@@ -16,10 +16,10 @@ import time
 import numpy as np
 import torch
 
-from agents.policy import ActingNet, Policy
-from cloud.network import acting_params, configure_torch
 from cloud.learner import Learner
-from uavmec.config import Learning
+from cloud.network import acting_params, configure_torch
+from core.config import Learning
+from core.qnet import ActingNet, Policy
 
 
 def _median_ms(fn: object, reps: int) -> float:

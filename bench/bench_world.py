@@ -12,9 +12,9 @@ import time
 import numpy as np
 
 from agents.observation import observe
+from core.config import Scenario
+from core.kinematics import waypoints
 from twin import world as w
-from twin.kinematics import waypoints
-from uavmec.config import Scenario
 
 
 def run_world(scn: Scenario, slots: int, observe_every: int = 5) -> tuple[float, float]:

@@ -1,6 +1,6 @@
-"""The Q-network in torch, for training (the central learner) (SPEC §1.9).
+"""The Q-network in torch, for training (the central learner) (MODEL.md §1.9).
 
-Acting happens in numpy (`agents.policy.ActingNet`), so agent processes need no torch; the two
+Acting happens in numpy (`core.qnet.ActingNet`), so agent processes need no torch; the two
 compute the same function, and `acting_params` hands the learner's live parameters to the acting
 side without copying.
 """
@@ -14,13 +14,13 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from agents.policy import N_ACTIONS, RAW_FORMAT, conv_out, param_shapes
+from core.qnet import N_ACTIONS, RAW_FORMAT, conv_out, param_shapes
 
 __all__ = ["RAW_FORMAT", "QNetwork", "acting_params", "configure_torch", "parameter_count", "weights_payload"]
 
 
 def configure_torch(threads: int = 1, *, deterministic: bool = True) -> None:
-    """Process-level torch setup for agents and workers: `threads` intra-op threads (DESIGN.md §5).
+    """Process-level torch setup for agents and workers: `threads` intra-op threads (ARCHITECTURE.md §5).
 
     With `deterministic`, asks torch for deterministic kernels (`warn_only`, so an op without one
     warns instead of failing; on CPU this costs nothing measurable). This is the process's choice,
@@ -44,13 +44,13 @@ def _generator(seed: int | torch.Generator) -> torch.Generator:
 
 
 class QNetwork(nn.Module):
-    """The Mnih 2015 CNN of SPEC §1.9: Q(o, .; theta) for one observation map.
+    """The Mnih 2015 CNN of MODEL.md §1.9: Q(o, .; theta) for one observation map.
 
     Conv(1->32, 8x8, s4) -> ReLU -> Conv(32->64, 4x4, s2) -> ReLU -> Conv(64->64, 3x3, s1) -> ReLU
     -> FC(3136->512) -> ReLU -> FC(512->9). Spatial sizes 84 -> 20 -> 9 -> 7; 1,682,601 parameters
     at `grid = 84`.
 
-    Input: (B, 1, grid, grid) float32, the observation O / Phi_u (SPEC §1.7). Output: (B, n_actions)
+    Input: (B, 1, grid, grid) float32, the observation O / Phi_u (MODEL.md §1.7). Output: (B, n_actions)
     float32 Q-values (discounted return in reward units, bits / 1e6).
 
     Initialisation is PyTorch's default (Kaiming-uniform weights with a = sqrt(5), biases

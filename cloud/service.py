@@ -26,17 +26,18 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from agents.policy import RAW_FORMAT
-from cloud.network import weights_payload
 from cloud.learner import CheckpointError, Learner, write_checkpoint
+from cloud.learning import Transition, learn_step, make_learner
+from cloud.network import weights_payload
+from core.allocate import allocate_live, allocator_for
+from core.config import Scenario
+from core.qnet import RAW_FORMAT
 from protocol.codec import encode_weights
 from protocol.keys import CLOCK, agent_service
 from protocol.messages import AgentTelemetry, Allocation, Experience, PolicyReady, RunDone, RunMeta, WorldSlot
-from uavmec.bus import Bus
-from uavmec.config import Scenario
-from uavmec.engine import Transition, allocate_live, allocator_for, learn_step, make_learner
-from uavmec.mailbox import Mailbox, Route
-from uavmec.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
+from runtime.bus import Bus
+from runtime.mailbox import Mailbox, Route
+from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
 
 log = logging.getLogger("uavmec.cloud")
 
@@ -123,7 +124,7 @@ class Cloud:
             self.published_version, self.published_grad_steps = step, self.learner.grad_steps
 
     def _train(self, msgs: list[Experience], step: int) -> None:
-        """Push the experiences of step `step - 1` (UAV order) and take one gradient step (SPEC §1.9 6-8)."""
+        """Push the experiences of step `step - 1` (UAV order) and take one gradient step (MODEL.md §1.9 6-8)."""
         assert self.learner is not None
         ta = time.monotonic()
         pairs = [m.arrays() for m in msgs]

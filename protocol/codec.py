@@ -7,8 +7,8 @@ its range), non_finite (NaN or inf), version (another schema version), oversized
 
 from __future__ import annotations
 
-import zlib
 import struct
+import zlib
 from typing import Literal, TypeVar
 
 import msgspec

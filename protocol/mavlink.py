@@ -1,7 +1,7 @@
 """MAVLink 2 building, parsing and signing, shared by the twin's flight controllers and the agents.
 
 Transport-independent: everything works on `MAVLink` objects with in-memory buffers (`file=None`,
-`msg.pack(mav)`, `mav.parse_buffer(data)`), never on sockets (DESIGN.md §4.7). The UDP shells are
+`msg.pack(mav)`, `mav.parse_buffer(data)`), never on sockets (ARCHITECTURE.md §4.7). The UDP shells are
 `twin/mavlink_endpoint.py` and `agents/mavlink_link.py`.
 
 Frames and units
@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, NamedTuple, TypeAlias, cast
 from pymavlink.dialects.v20 import common as mavlink2
 
 if TYPE_CHECKING:
-    from uavmec.config import Area
+    from core.config import Area
 
 MAVLinkMessage: TypeAlias = mavlink2.MAVLink_message
 
@@ -101,7 +101,7 @@ KEY_BYTES = 32
 def path_speed_m_s(step_m: float, slots_per_step: int, slot_s: float) -> float:
     """The speed that flies one path step in one path step's time: step_m / (slots_per_step * slot_s).
 
-    3.2 m/s at the paper's defaults (8 m per 5 slots of 0.5 s, SPEC §1.3).
+    3.2 m/s at the paper's defaults (8 m per 5 slots of 0.5 s, MODEL.md §1.3).
     """
     return step_m / (slots_per_step * slot_s)
 
@@ -125,7 +125,7 @@ class GeoOrigin(NamedTuple):
 
     @classmethod
     def from_area(cls, area: Area) -> GeoOrigin:
-        """From a `uavmec.config.Area` (its origin_lat_deg, origin_lon_deg, origin_alt_m)."""
+        """From a `core.config.Area` (its origin_lat_deg, origin_lon_deg, origin_alt_m)."""
         return cls(float(area.origin_lat_deg), float(area.origin_lon_deg), float(area.origin_alt_m))
 
 

@@ -20,6 +20,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from core.choices import AllocatorName, PolicyName
 from protocol.keys import MAX_UAVS
 
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -95,13 +96,13 @@ class RunMeta(Message, frozen=True, kw_only=True):
     seed: NonNegInt
     uavs: Count
     slots: Annotated[int, msgspec.Meta(ge=1)]
-    policy: Literal["dqn", "random", "greedy", "hover"]
-    alloc: Literal["lyapunov", "even", "edge", "offload", "maxload"]
+    policy: PolicyName
+    alloc: AllocatorName
     mode: Literal["lockstep", "realtime"]
     speed: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0
     learn: bool = True
     scenario_toml: str
-    """the full scenario (uavmec.config), as `save_scenario` writes it."""
+    """the full scenario (core.config), as `save_scenario` writes it."""
     started_unix_ns: NonNegInt
 
 
@@ -266,7 +267,7 @@ class AgentTelemetry(Message, frozen=True, kw_only=True):
 
 
 class Experience(Message, frozen=True, kw_only=True):
-    """One transition (o, j, rew, o') of agent `uav_id` at path step `step` (SPEC §1.9 step 6)."""
+    """One transition (o, j, rew, o') of agent `uav_id` at path step `step` (MODEL.md §1.9 step 6)."""
 
     step: NonNegInt
     uav_id: UavId
@@ -294,10 +295,10 @@ class Experience(Message, frozen=True, kw_only=True):
 
 
 class Allocation(Message, frozen=True, kw_only=True):
-    """The cloud's decision for slot `slot`: (f, p, a) per UAV (SPEC §1.11)."""
+    """The cloud's decision for slot `slot`: (f, p, a) per UAV (MODEL.md §1.11)."""
 
     slot: Slot
-    scheme: Literal["lyapunov", "even", "edge", "offload", "maxload"]
+    scheme: AllocatorName
     f_hz: list[NonNeg]
     p_w: list[NonNeg]
     share: list[Share]

@@ -28,7 +28,7 @@ def test_quick_all_decides_every_claim(tmp_path: Path) -> None:
     for cid in ("C11", "C12", "C13"):
         sens = next(c for c in claims if c["id"] == cid)["sensitivity"]
         assert set(sens) == {"200", "250", "300", "350", "400"}
-    # Max-load runs f_max and P_max on every UAV: 80 + 5 W whatever V (SPEC §1.12).
+    # Max-load runs f_max and P_max on every UAV: 80 + 5 W whatever V (MODEL.md §1.12).
     c14 = next(c for c in claims if c["id"] == "C14")
     assert c14["holds"] and c14["evidence"]["maxload_power_w_V6e+09"] == pytest.approx(85.0)
     report = (out / "REPORT.md").read_text()

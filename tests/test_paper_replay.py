@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cloud.network import configure_torch
-from twin.channel import channel_gain
-from uavmec.config import Scenario
+from core.channel import channel_gain
+from core.config import Scenario
 from uavmec.engine import RunOptions, run
 from uavmec.paper import claims as cl
 from uavmec.paper.replay import fading_of, gains_for, replay, trace_of
@@ -20,7 +20,7 @@ def small() -> Scenario:
 
 
 def test_path_layer_does_not_depend_on_the_allocator(small: Scenario) -> None:
-    # SPEC §1.12: path planning never reads Q or the decisions, so the paper runs may use any scheme.
+    # MODEL.md §1.12: path planning never reads Q or the decisions, so the paper runs may use any scheme.
     a = run(small, RunOptions(slots=60, policy="dqn", alloc="maxload", progress=False))
     b = run(small, RunOptions(slots=60, policy="dqn", alloc="lyapunov", progress=False))
     assert a.train_steps > 0

@@ -1,6 +1,6 @@
 """Simulated flight controllers: one MAVLink autopilot in guided/offboard flight per UAV, no sockets.
 
-Each `SimulatedFlightController` is a pure state machine (DESIGN.md §4.1): MAVLink messages or raw
+Each `SimulatedFlightController` is a pure state machine (ARCHITECTURE.md §4.1): MAVLink messages or raw
 datagrams in (`handle`, `receive_bytes`), time advanced by the twin (`advance`), MAVLink messages
 out (`telemetry`, `due_telemetry`, `telemetry_bytes`). The UDP shell is `twin/mavlink_endpoint.py`.
 
@@ -14,7 +14,7 @@ when it is within one step (no overshoot). The velocity feed-forward of a setpoi
 flown: the simulated vehicle always flies at its maximum speed, as the bit model assumes.
 
 Setpoints (SET_POSITION_TARGET_LOCAL_NED) are taken only when addressed to this system (a `udpin`
-ground station forwards to every vehicle, DESIGN.md §5) and to component 0 or 1. A setpoint that
+ground station forwards to every vehicle, ARCHITECTURE.md §5) and to component 0 or 1. A setpoint that
 fails validation is counted under its reason in `rejected` and the vehicle holds where it is:
 
 * ``frame``: not MAV_FRAME_LOCAL_NED;  ``type_mask``: position ignored (velocity-only control);
@@ -34,9 +34,9 @@ from typing import Any, Literal, NamedTuple, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from core.config import Area, Scenario
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
-from uavmec.config import Area, Scenario
 
 FloatArray = NDArray[np.float64]
 AutopilotFlavour = Literal["generic", "px4", "ardupilot"]
@@ -53,7 +53,7 @@ _AUTOPILOT: dict[str, tuple[int, int]] = {
 
 @dataclass(frozen=True)
 class BatteryModel:
-    """A constant-voltage pack drained by the UAV's edge power P_k = kappa f^3 + p_tm (SPEC §1.10).
+    """A constant-voltage pack drained by the UAV's edge power P_k = kappa f^3 + p_tm (MODEL.md §1.10).
 
     Current = power / voltage. Propulsion is left out by default (`base_power_w = 0`): what the
     telemetry shows is the processing and offloading load the Lyapunov controller trades off.

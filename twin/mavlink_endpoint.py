@@ -44,9 +44,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from core.config import Scenario
 from protocol import mavlink as pm
 from twin.flight_controller import FlightControllerBank, TelemetryRates
-from uavmec.config import Scenario
 
 Address = tuple[str, int]
 DEFAULT_BASE_PORT = 14540
@@ -501,8 +501,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Prints one JSON line `{"ports": {k: port}, ...}` on stdout once listening, then serves until
     SIGTERM/SIGINT or `--duration`.
     """
-    from twin.kinematics import start_positions
-    from twin.terrain import optimal_altitude_m
+    from core.kinematics import start_positions
+    from core.terrain import optimal_altitude_m
 
     p = argparse.ArgumentParser(prog="python -m twin.mavlink_endpoint", description=main.__doc__)
     p.add_argument("--count", type=int, default=Scenario().fleet.count, help="number of vehicles K")

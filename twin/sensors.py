@@ -1,4 +1,4 @@
-"""Ground sensors: placement, arrivals, coverage, collection and freshness (SPEC §1.4-1.6, Alg. 2).
+"""Ground sensors: placement, arrivals, coverage, collection and freshness (MODEL.md §1.4-1.6, Alg. 2).
 
 All per-sensor arrays are stored in the spatial index's order (`SensorField.spatial`), so a query's
 hits address them directly. Buffers are int64 bits; staleness phi is float64.
@@ -12,8 +12,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import poisson
 
+from core.config import Area, Sensors
 from twin.spatial import SpatialIndex
-from uavmec.config import Area, Sensors
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -53,7 +53,7 @@ class SensorState(NamedTuple):
 
 
 class Coverage(NamedTuple):
-    """Who uploads to whom at the current UAV positions (SPEC §1.5)."""
+    """Who uploads to whom at the current UAV positions (MODEL.md §1.5)."""
 
     sensor: IntArray
     """indices of covered sensors, shape (n,), ascending."""
@@ -192,5 +192,5 @@ def urgency(state: SensorState) -> float:
 
 
 def service_requirement_at(field: SensorField, state: SensorState, idx: IntArray) -> FloatArray:
-    """Phi_l = lam_l phi_l for the sensors `idx` (SPEC §1.6): what UAVs observe."""
+    """Phi_l = lam_l phi_l for the sensors `idx` (MODEL.md §1.6): what UAVs observe."""
     return field.rate_bits[idx] * state.staleness[idx]

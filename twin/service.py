@@ -24,7 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from agents.pilot import PolicyName, needs_square
+from core import __version__
+from core.channel import cloud_distance_m
+from core.choices import PolicyName, needs_square
+from core.config import Scenario, dumps_toml, scenario_to_dict
+from core.kinematics import HOVER, waypoints
 from protocol.codec import encode
 from protocol.keys import CLOCK, agent_service
 from protocol.messages import (
@@ -39,16 +43,12 @@ from protocol.messages import (
     WorldSlot,
     pack_array,
 )
+from runtime.bus import Bus
+from runtime.mailbox import Mailbox, Route
+from runtime.service import ServiceError, ServiceOptions, publish_health, serve_meta
 from twin import world as w
-from twin.channel import cloud_distance_m
 from twin.ledger import QueueLedger
-from twin.kinematics import HOVER, waypoints
 from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
-from uavmec import __version__
-from uavmec.bus import Bus
-from uavmec.config import Scenario, dumps_toml, scenario_to_dict
-from uavmec.mailbox import Mailbox, Route
-from uavmec.service import ServiceError, ServiceOptions, publish_health, serve_meta
 
 log = logging.getLogger("uavmec.twin")
 MAP_CELL_M = 10.0

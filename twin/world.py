@@ -1,7 +1,7 @@
 """The twin's world: sensors, UAV ground positions, coverage and the UAV-cloud channel, slot by slot.
 
 Pure functions over immutable state (`WorldState` in, `WorldState` out); the random streams are
-passed in, one per component (DESIGN.md §2). Both the in-process engine and the twin service call
+passed in, one per component (ARCHITECTURE.md §2). Both the in-process engine and the twin service call
 exactly these functions, which is what makes their runs agree.
 """
 
@@ -12,12 +12,12 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from core.channel import channel_gain, cloud_distance_m, draw_fading
+from core.config import Scenario
+from core.kinematics import start_positions
+from core.streams import Stream, rng
+from core.terrain import TerrainMap, altitude_at, make_terrain
 from twin import sensors as sn
-from twin.channel import channel_gain, cloud_distance_m, draw_fading
-from twin.kinematics import start_positions
-from twin.terrain import TerrainMap, altitude_at, make_terrain
-from uavmec.config import Scenario
-from uavmec.streams import Stream, rng
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -91,7 +91,7 @@ class SlotOutcome(NamedTuple):
     collected_bits: IntArray
     """A_u,k(t), shape (K,)."""
     gain: FloatArray
-    """Gamma_k(t), linear, shape (K,): known before the slot's decision (SPEC §2.2, CSI)."""
+    """Gamma_k(t), linear, shape (K,): known before the slot's decision (MODEL.md §2.2, CSI)."""
     urgency: float
     """(1/L) sum phi after the slot."""
 
@@ -121,7 +121,7 @@ def altitudes_m(static: WorldStatic, uav_xy: FloatArray) -> FloatArray:
 def square_sums(static: WorldStatic, state: WorldState, centres: FloatArray) -> FloatArray:
     """Sum of Phi_l per cell of each UAV's R x R observation grid (Alg. 3 before penalty), (B, R, R).
 
-    The grid is centred on each centre (SPEC §3 item 1): cell (i, j) spans
+    The grid is centred on each centre (MODEL.md §3 item 1): cell (i, j) spans
     [c_x - M/2 + delta i, ... + delta) x [c_y - M/2 + delta j, ... + delta); i indexes x, j indexes y.
     A sensor falls in the cell that contains it (floor binning). Reads only the sensors inside each
     square, through the spatial index.

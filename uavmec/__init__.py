@@ -1,10 +1,9 @@
-"""uavmec: digital twin of a UAV mobile-edge IoT data-processing network."""
+"""uavmec: digital twin of a UAV mobile-edge IoT data-processing network (the application layer).
 
-import os as _os
+The engine, the CLI, the launcher, recording and the paper reproduction live here; they compose the
+services (`twin`, `agents`, `cloud`) on top of `runtime`, `protocol` and the pure `core`.
+"""
 
-# One BLAS thread per process unless the user says otherwise: services run many processes on few
-# cores, and the acting network's matrix products must not depend on how BLAS splits them.
-for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
-    _os.environ.setdefault(_var, "1")
+from core import __version__  # also sets one BLAS thread per process (core/__init__.py)
 
-__version__ = "0.1.0"
+__all__ = ["__version__"]

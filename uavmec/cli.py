@@ -1,4 +1,4 @@
-"""`uavmec` command line: thin shells over the library (DESIGN.md §4.6)."""
+"""`uavmec` command line: thin shells over the library (ARCHITECTURE.md §4.6)."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
-from uavmec.config import ConfigError, Scenario, load_scenario
-from uavmec.service import ServiceError, ServiceOptions
+from core.choices import ALLOCATOR_NAMES, POLICIES
+from core.config import ConfigError, Scenario, load_scenario
+from runtime.service import ServiceError, ServiceOptions
 
 if TYPE_CHECKING:
-    from uavmec.bus import Bus, Endpoints
+    from runtime.bus import Bus, Endpoints
 
 
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
@@ -26,8 +26,8 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--uavs", type=int, help="K, number of UAVs (default 9)")
     p.add_argument("--slots", type=int, default=10_000, help="system slots to run (default 10000)")
     p.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side: 2 (M=168) or 3 (M=252)")
-    p.add_argument("--policy", choices=("dqn", "random", "greedy", "hover"), default="dqn")
-    p.add_argument("--alloc", choices=("lyapunov", "even", "edge", "offload", "maxload"), default="lyapunov")
+    p.add_argument("--policy", choices=POLICIES, default="dqn")
+    p.add_argument("--alloc", choices=ALLOCATOR_NAMES, default="lyapunov")
     p.add_argument("--V", type=float, help="Lyapunov penalty weight V, bits^2/W (default 6e9)")
     p.add_argument("--gamma", type=float, help="DQN discount g_disc (default 0.8)")
     p.add_argument("--seed", type=int, help="root seed (default 0)")
@@ -110,7 +110,7 @@ def service_options(args: argparse.Namespace) -> ServiceOptions:
 
 def _open_bus(args: argparse.Namespace, service: str) -> tuple[ServiceOptions, Bus]:
     from protocol.keys import Keys
-    from uavmec.bus import Bus
+    from runtime.bus import Bus
 
     opts = service_options(args)
     return opts, Bus(Keys(opts.run_id), opts.endpoints, service)
@@ -211,7 +211,7 @@ def _at_least_one(args: argparse.Namespace, *names: str) -> None:
 
 
 def _endpoints_of(args: argparse.Namespace) -> Endpoints:
-    from uavmec.bus import Endpoints
+    from runtime.bus import Endpoints
 
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
     extra = json.loads(args.zenoh_config.read_text()) if getattr(args, "zenoh_config", None) else {}

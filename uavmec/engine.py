@@ -1,9 +1,9 @@
 """The in-process engine: world, K agents, the allocator and the learner in one fast loop.
 
-One path step follows SPEC §1.9's loop: observe, choose, move, run the step's system slots (arrivals,
+One path step follows MODEL.md §1.9's loop: observe, choose, move, run the step's system slots (arrivals,
 collection, per-slot allocation, queues), rewards and next observations, replay, one gradient step,
 target sync, exploration decay. Every random draw comes from a per-component stream of the seed
-(`uavmec.streams`), so the same scenario and seed give the same run here and in the distributed
+(`core.streams`), so the same scenario and seed give the same run here and in the distributed
 runtime, which calls the same functions.
 """
 
@@ -19,18 +19,19 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from agents.edge import QueueStep, serve
-from agents.pilot import POLICIES, PolicyName, agent_streams, decide, needs_square, observation_of
-from agents.policy import ActingNet, Policy
-from cloud.learner import Learner
-from cloud.lyapunov import ALLOCATORS, Allocation
+from agents.pilot import agent_streams, decide, observation_of
+from cloud.learning import Transition, learn_step, make_learner
 from cloud.network import acting_params
+from core.allocate import Allocate, allocator_for
+from core.books import Books
+from core.choices import POLICIES, PolicyName, needs_square
+from core.config import Scenario
+from core.edge import QueueStep, serve
+from core.kinematics import waypoints
+from core.lyapunov import ALLOCATORS, SlotAllocation
+from core.qnet import ActingNet, Policy
 from twin import world as w
-from twin.kinematics import waypoints
-from uavmec.books import Books
-from uavmec.config import Scenario
 from uavmec.runlog import RunLog
-from uavmec.streams import Stream, rng, torch_seed
 
 FloatArray = NDArray[np.float64]
 
@@ -43,7 +44,7 @@ class RunOptions:
     """system slots to run (the paper's runs: 10000, or 3000 for Fig. 5)."""
     policy: PolicyName = "dqn"
     alloc: str = "lyapunov"
-    """a key of cloud.lyapunov.ALLOCATORS."""
+    """a key of core.lyapunov.ALLOCATORS."""
     learn: bool = True
     """dqn only: train online (False evaluates the loaded network greedily, without exploration)."""
     load_model: Path | None = None
@@ -75,65 +76,6 @@ class RunResult(NamedTuple):
     wall_s: float
 
 
-def make_learner(scn: Scenario, load_model: Path | None) -> Learner:
-    """The central learner, seeded from the run's streams; resumed from a checkpoint if given."""
-    learner = Learner(scn.learning, init_seed=torch_seed(scn.seed, Stream.LEARNER_INIT),
-                      rng=rng(scn.seed, Stream.LEARNER_SAMPLING))
-    if load_model is not None:
-        learner.load(load_model)
-    return learner
-
-
-def allocator_for(scn: Scenario, name: str) -> Callable[[FloatArray, FloatArray], Allocation]:
-    """(Q, Gamma) -> Allocation with the scenario's parameters and w_k = 1/K."""
-    fn = ALLOCATORS[name]
-    k = scn.fleet.count
-
-    def alloc(queue_bits: FloatArray, gain: FloatArray) -> Allocation:
-        weights = np.full(len(queue_bits), 1.0 / k)  # w_k = 1/K also when only some UAVs take part
-        return fn(queue_bits, gain, scn.lyapunov.V, weights=weights, compute=scn.compute, radio=scn.radio,
-                  slot_s=scn.slot_s, control=scn.lyapunov)
-
-    return alloc
-
-
-def allocate_live(alloc: Callable[[FloatArray, FloatArray], Allocation], queue_bits: FloatArray,
-                  gain: FloatArray, live: NDArray[np.bool_]) -> Allocation:
-    """The slot's allocation among the live UAVs only (they share the whole band); nothing for the others."""
-    if live.all():
-        return alloc(queue_bits, gain)
-    k = len(queue_bits)
-    f, p, a = np.zeros(k), np.zeros(k), np.zeros(k)
-    idx = np.flatnonzero(live)
-    if idx.size == 0:
-        return Allocation(f, p, a, 0.0, 0, 0.0)
-    sub = alloc(queue_bits[idx], gain[idx])
-    f[idx], p[idx], a[idx] = sub.f_hz, sub.p_w, sub.share
-    return Allocation(f, p, a, sub.objective, sub.rounds, sub.mu)
-
-
-class Transition(NamedTuple):
-    """A path step's experience waiting for its next observation o(t_p + 1)."""
-
-    obs: NDArray[np.float32]
-    obs_ids: NDArray[np.int64] | None
-    """replay frame ids of `obs` when it is already stored (as the previous transition's o')."""
-    actions: NDArray[np.int64]
-    rewards: FloatArray
-    """bits collected over the step / reward_scale_bits (SPEC §1.8)."""
-
-
-def learn_step(learner: Learner, tr: Transition, next_obs: NDArray[np.float32],
-               path_steps: int) -> tuple[NDArray[np.int64], float | None]:
-    """SPEC §1.9 steps 6-8: push K transitions (o, j, rew, o'), one gradient step (alpha counts path
-    steps t_p >= 1). Returns the frame ids of o' (the next transition's o: frames are stored once)
-    and the loss (None during warm-up)."""
-    ids = learner.memory.push_transitions(None if tr.obs_ids is not None else tr.obs, tr.actions, tr.rewards,
-                                          next_obs, obs_ids=tr.obs_ids)
-    stats = learner.train_step(alpha_step=path_steps)
-    return ids, None if stats is None else stats.loss
-
-
 class Flown(NamedTuple):
     """What a path step's slots leave."""
 
@@ -145,13 +87,13 @@ class Flown(NamedTuple):
     offloaded_bits: int
 
 
-SlotHook = Callable[[int, w.SlotOutcome, QueueStep, Allocation, FloatArray], None]
+SlotHook = Callable[[int, w.SlotOutcome, QueueStep, SlotAllocation, FloatArray], None]
 
 
 def fly_step(scn: Scenario, static: w.WorldStatic, state: w.WorldState, streams: w.WorldStreams,
              queue: NDArray[np.int64], actions: NDArray[np.int64], first_slot: int, n: int,
-             alloc: Callable[[FloatArray, FloatArray], Allocation], on_slot: SlotHook | None = None) -> Flown:
-    """SPEC §1.9 steps 3-5: move the UAVs to their actions' waypoints, then run the step's n system
+             alloc: Allocate, on_slot: SlotHook | None = None) -> Flown:
+    """MODEL.md §1.9 steps 3-5: move the UAVs to their actions' waypoints, then run the step's n system
     slots (arrivals, collection, per-slot allocation, queues). `on_slot(t, outcome, served, alloc,
     uav_xy)` sees each slot."""
     state = w.move_uavs(static, state, waypoints(state.uav_xy, actions, scn.fleet.step_m, scn.area), streams)
@@ -204,7 +146,7 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
                         explore_on=opts.learn)
         n = min(sps, opts.slots - slot)
 
-        def on_slot(t: int, out: w.SlotOutcome, served: QueueStep, a: Allocation, xy: FloatArray,
+        def on_slot(t: int, out: w.SlotOutcome, served: QueueStep, a: SlotAllocation, xy: FloatArray,
                     actions: NDArray[np.int64] = choice.actions) -> None:
             log.record(t, out.urgency, xy, actions, served.queue_bits, served.power_w, weights,
                        out.collected_bits, out.gain, a)

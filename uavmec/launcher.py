@@ -19,18 +19,18 @@ import subprocess
 import sys
 import time
 import uuid
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from collections.abc import Iterator
 from typing import IO, Any
 
 from tqdm import tqdm
 
+from core.config import Scenario, save_scenario
 from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
-from uavmec.bus import Bus, Endpoints, free_port
-from uavmec.config import Scenario, save_scenario
+from runtime.bus import Bus, Endpoints, free_port
+from runtime.mailbox import Mailbox, Route
 from uavmec.engine import RunOptions
-from uavmec.mailbox import Mailbox, Route
 from uavmec.monitor import RunAssembler
 from uavmec.runlog import summarize, write_outputs
 from uavmec.secure import OBSERVER, Profile, service_users, write_profile

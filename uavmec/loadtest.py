@@ -25,7 +25,7 @@ import zenoh
 
 from protocol.codec import ProtocolError, decode
 from protocol.messages import AgentTelemetry
-from uavmec.bus import Endpoints, free_port
+from runtime.bus import Endpoints, free_port
 from uavmec.launcher import uavmec_command
 
 

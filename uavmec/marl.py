@@ -1,9 +1,9 @@
 """The model as a PettingZoo Parallel environment, for users who train their own multi-agent algorithms.
 
-One `step` is one path step (SPEC §1.9): every UAV picks one of the 9 moves, the fleet flies there,
+One `step` is one path step (MODEL.md §1.9): every UAV picks one of the 9 moves, the fleet flies there,
 and the step's system slots run with the scenario's allocator (Lyapunov by default) and edge queues,
 exactly as in `uavmec sim` (the same `fly_step`). Each agent observes its 84 x 84 service-urgency map
-(Alg. 3) and is rewarded with the bits it collected over the step / reward_scale_bits (SPEC §1.8).
+(Alg. 3) and is rewarded with the bits it collected over the step / reward_scale_bits (MODEL.md §1.8).
 Needs the `rl` extra (pettingzoo, gymnasium).
 """
 
@@ -17,9 +17,10 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from agents.pilot import observation_of
+from core.allocate import allocator_for
+from core.config import Scenario
 from twin import world as w
-from uavmec.config import Scenario
-from uavmec.engine import allocator_for, fly_step
+from uavmec.engine import fly_step
 
 ACTIONS = 9
 

@@ -6,8 +6,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from core.books import Books
 from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
-from uavmec.books import Books
 from uavmec.runlog import RunLog
 
 

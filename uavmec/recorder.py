@@ -19,7 +19,7 @@ new file (`run-000.mcap`, `run-001.mcap`, ...), each self-contained (schemas, ch
 
 A sample that does not decode as its key's message is never written to that key's channel (every
 message there validates against its schema): it is counted by kind and the first of each kind logged.
-The Zenoh callback only timestamps and copies the sample into a bounded queue (DESIGN.md §4.6).
+The Zenoh callback only timestamps and copies the sample into a bounded queue (ARCHITECTURE.md §4.6).
 """
 
 from __future__ import annotations
@@ -57,8 +57,8 @@ from protocol.messages import (
     WorldSlot,
 )
 from protocol.schema import schema_json
+from runtime.bus import Bus, Endpoints
 from uavmec import __version__, foxglove
-from uavmec.bus import Bus, Endpoints
 
 log = logging.getLogger("uavmec.record")
 
@@ -325,12 +325,12 @@ class Recorder:
 
     # -- metadata --------------------------------------------------------------------------------
     def _setup_foxglove_origin(self, meta: RunMeta | None) -> None:
+        from core.config import Scenario
         from protocol.mavlink import GeoOrigin
-        from uavmec.config import Scenario
 
         scn = Scenario()
         if meta is not None:
-            from uavmec.service import ServiceError, scenario_of
+            from runtime.service import ServiceError, scenario_of
 
             try:
                 scn = scenario_of(meta)

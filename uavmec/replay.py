@@ -20,7 +20,7 @@ from pathlib import Path
 from protocol.codec import ProtocolError, decode, encode
 from protocol.keys import Keys
 from protocol.messages import RunMeta
-from uavmec.bus import Bus, Endpoints
+from runtime.bus import Bus, Endpoints
 from uavmec.recording import RecordingError, open_recording
 
 log = logging.getLogger("uavmec.replay")

@@ -29,7 +29,7 @@ _WANTED: dict[str, type[Message]] = {"meta": RunMeta, "twin/slot": WorldSlot, "u
 
 def summary_meta(meta: RunMeta) -> dict[str, Any]:
     """The run's description in summary.json, as the launcher writes it, from the run's RunMeta."""
-    from uavmec.service import scenario_of
+    from runtime.service import scenario_of
 
     scn = scenario_of(meta)
     return {"seed": scn.seed, "policy": meta.policy, "alloc": meta.alloc, "V": scn.lyapunov.V,
@@ -70,7 +70,7 @@ def report(paths: Sequence[Path], out: Path, *, pictures: bool = True) -> dict[s
 
 def _write(rec: Recording, meta: RunMeta, msgs: list[tuple[str, Message, int]], out: Path,
            pictures: bool) -> dict[str, Any]:
-    from uavmec.service import scenario_of
+    from runtime.service import scenario_of
 
     asm = RunAssembler(meta.slots, meta.uavs)
     last_ns = meta.started_unix_ns

@@ -11,7 +11,7 @@ from typing import Any
 
 import zenoh
 
-from uavmec.bus import _merge
+from runtime.bus import _merge
 
 log = logging.getLogger("uavmec.router")
 

@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from uavmec.books import Books
+from core.books import Books
 
 FloatArray = NDArray[np.float64]
 
@@ -101,7 +101,7 @@ class RunLog:
 
 
 def summarize(log: RunLog, books: Books, meta: dict[str, Any], wall_s: float) -> dict[str, Any]:
-    """The numbers of summary.json (SPEC §1.6 urgency, §1.10 buffer and power metrics, the books)."""
+    """The numbers of summary.json (MODEL.md §1.6 urgency, §1.10 buffer and power metrics, the books)."""
     half = log.slots // 2
     first = log.urgency[: min(2000, log.slots)]
     out: dict[str, Any] = {

@@ -6,8 +6,8 @@ import argparse
 from typing import Any
 
 from cloud.network import configure_torch
+from core.config import Scenario, save_scenario
 from twin.world import urgency_grid
-from uavmec.config import Scenario, save_scenario
 from uavmec.engine import RunOptions, RunResult, run
 from uavmec.runlog import summarize, write_outputs
 

@@ -68,7 +68,7 @@ def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tupl
 
     import zenoh
 
-    from uavmec.bus import Endpoints, free_port
+    from runtime.bus import Endpoints, free_port
 
     out, locator = tmp_path / "up", f"tcp/127.0.0.1:{free_port()}"
     services = Services(tmp_path / "logs")

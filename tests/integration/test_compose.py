@@ -17,9 +17,9 @@ from typing import Any
 
 import pytest
 import yaml
-
 from servicerun import Services
-from uavmec.bus import free_port
+
+from runtime.bus import free_port
 from uavmec.recording import open_recording
 from uavmec.report import report
 

@@ -23,7 +23,7 @@ from uavmec.runlog import RunLog
 
 pytestmark = pytest.mark.timeout(300)
 ARGS = ["--uavs", "2", "--policy", "dqn", "--checkpoint-every", "4"]
-SPS = 5  # slots per path step (SPEC default)
+SPS = 5  # slots per path step (MODEL.md default)
 
 
 def _summary(code: int, err: str, out: Path) -> dict[str, Any]:

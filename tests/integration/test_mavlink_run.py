@@ -30,14 +30,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from protocol import mavlink as pm  # first: sets MAVLINK20=1 before mavutil picks its dialect
-
 from agents.service import terrain_of
+from core.config import load_scenario
+from core.kinematics import waypoints
+from core.terrain import altitude_at
+from protocol import mavlink as pm  # first: sets MAVLINK20=1 before mavutil picks its dialect
 from protocol.mavlink import mavlink2
-from twin.kinematics import waypoints
 from twin.mavlink_endpoint import free_udp_ports
-from twin.terrain import altitude_at
-from uavmec.config import load_scenario
 from uavmec.launcher import uavmec_command
 
 REPO = Path(__file__).resolve().parents[2]
@@ -317,8 +316,8 @@ def test_signed_run_agrees_and_bad_setpoints_are_rejected_and_counted(tmp_path: 
 def test_twin_flight_step_over_udp() -> None:
     """The twin's side alone, in-process over real UDP: one agent on MAVLink, one without, one gone."""
     from agents.mavlink_link import FlightControllerLink
+    from core.config import Scenario
     from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
-    from uavmec.config import Scenario
 
     scn = Scenario().with_(fleet={"count": 3})
     start = np.array([[100.0, 100.0], [200.0, 100.0], [300.0, 100.0]])

@@ -16,15 +16,14 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-
-from protocol import mavlink as pm  # first: sets MAVLINK20=1 before mavutil picks its dialect
+from pymavlink import mavutil
 
 from agents.mavlink_link import FlightControllerLink, parse_link_address
+from core.config import Scenario
+from protocol import mavlink as pm  # first: sets MAVLINK20=1 before mavutil picks its dialect
 from protocol.mavlink import mavlink2
-from pymavlink import mavutil
 from twin.flight_controller import FlightControllerBank
 from twin.mavlink_endpoint import MavlinkEndpoint, parse_udp_address, serve
-from uavmec.config import Scenario
 
 REPO = Path(__file__).resolve().parents[2]
 KEY = bytes(range(100, 132))

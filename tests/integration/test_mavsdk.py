@@ -15,10 +15,10 @@ from typing import Any
 
 import pytest
 
+from core.config import Scenario
 from protocol import mavlink as pm
 from twin.flight_controller import FlightControllerBank
 from twin.mavlink_endpoint import MavlinkEndpoint, serve
-from uavmec.config import Scenario
 
 mavsdk = pytest.importorskip("mavsdk", reason="mavsdk (>= 4, native binding) is not installed: pip install mavsdk")
 if int(str(getattr(mavsdk, "__version__", "0")).split(".")[0] or 0) < 4:  # pragma: no cover

@@ -24,7 +24,9 @@ import numpy as np
 import pytest
 from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
+from servicerun import Services
 
+from core.config import Scenario, dumps_toml, scenario_from_dict, scenario_to_dict
 from protocol.codec import decode, decode_weights, encode, encode_weights
 from protocol.keys import Keys
 from protocol.mavlink import GeoOrigin, ned_to_geodetic
@@ -38,13 +40,11 @@ from protocol.messages import (
     pack_array,
 )
 from protocol.schema import GOLDEN_DIR
-from servicerun import Services
+from runtime.bus import Endpoints, free_port
 from uavmec import __version__, foxglove
-from uavmec.bus import Endpoints, free_port
-from uavmec.config import Scenario, dumps_toml, scenario_from_dict, scenario_to_dict
 from uavmec.engine import RunOptions
 from uavmec.launcher import UpOptions, up
-from uavmec.recorder import RecordOptions, Recorder, Sample, record
+from uavmec.recorder import Recorder, RecordOptions, Sample, record
 from uavmec.recording import RecordingError, open_recording
 from uavmec.replay import ReplayOptions, replay
 from uavmec.report import report

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
 from servicerun import Services
+
+from core.config import Fleet
 from protocol.codec import MAX_GRID_JSON_BYTES, MAX_JSON_BYTES
-from uavmec.bus import Endpoints, free_port
-from uavmec.config import Fleet
+from runtime.bus import Endpoints, free_port
 from uavmec.launcher import uavmec_command
 
 pytestmark = pytest.mark.timeout(240)

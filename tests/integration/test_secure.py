@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from uavmec.bus import free_port
+from runtime.bus import free_port
 from uavmec.launcher import uavmec_command
 from uavmec.router import router_config
 from uavmec.secure import write_profile

@@ -7,7 +7,7 @@ import subprocess
 import pytest
 
 from protocol.keys import Keys
-from uavmec.bus import Bus, Endpoints, free_port
+from runtime.bus import Bus, Endpoints, free_port
 from uavmec.launcher import uavmec_command
 
 pytestmark = pytest.mark.timeout(120)

@@ -10,14 +10,14 @@ from __future__ import annotations
 import base64
 import copy
 import json
-import zlib
 import struct
+import zlib
 from typing import Any
 
 import msgspec
 import numpy as np
 import pytest
-from factories import FACTORIES, GRID, K, PER_UAV, as_json, dumps, weights_payload
+from factories import FACTORIES, GRID, PER_UAV, K, as_json, dumps, weights_payload
 
 from protocol.codec import (
     ERROR_KINDS,

@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from cloud.service import Cloud, CloudOptions
+from core.config import Scenario
 from protocol.keys import Keys
+from runtime.bus import Bus, Endpoints
+from runtime.service import ServiceError, ServiceOptions
 from twin.service import RunSpec, run_meta
-from uavmec.bus import Bus, Endpoints
-from uavmec.config import Scenario
-from uavmec.service import ServiceError, ServiceOptions
 
 
 @pytest.fixture

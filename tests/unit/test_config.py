@@ -1,4 +1,4 @@
-"""Scenario configuration: SPEC defaults, TOML round trip, validation naming the field."""
+"""Scenario configuration: MODEL.md defaults, TOML round trip, validation naming the field."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from uavmec.config import ConfigError, Scenario, load_scenario, save_scenario, scenario_from_dict
+from core.config import ConfigError, Scenario, load_scenario, save_scenario, scenario_from_dict
 
 
 def test_defaults_are_the_papers_scenario() -> None:

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from core.config import Scenario
 from uavmec.cli import main
-from uavmec.config import Scenario
 from uavmec.engine import RunOptions, run
 from uavmec.runlog import WALL_CLOCK_KEYS
 
@@ -88,8 +88,8 @@ def test_bad_invocations_are_clear_errors(tmp_path: Path, capsys: pytest.Capture
 
 
 def test_allocation_among_live_uavs_only() -> None:
-    from cloud.lyapunov import allocate
-    from uavmec.engine import allocate_live, allocator_for
+    from core.allocate import allocate_live, allocator_for
+    from core.lyapunov import allocate
 
     scn = Scenario()
     alloc = allocator_for(scn, "lyapunov")

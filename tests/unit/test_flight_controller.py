@@ -8,10 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from core.config import Scenario
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
 from twin.flight_controller import BatteryModel, FlightControllerBank, SimulatedFlightController, TelemetryRates
-from uavmec.config import Scenario
 
 SCN = Scenario()
 

@@ -1,4 +1,4 @@
-"""cloud.learner: replay memory, alpha balance, TD targets, the trainer and checkpoints (SPEC §1.9)."""
+"""cloud.learner: replay memory, alpha balance, TD targets, the trainer and checkpoints (MODEL.md §1.9)."""
 
 from __future__ import annotations
 
@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 import torch
 
-from agents.policy import ActingNet, Policy
 from cloud.learner import (
     CheckpointError,
     Learner,
-    ReplayMemory,
     alpha_rates,
     td_loss,
     td_targets,
 )
 from cloud.network import QNetwork, acting_params
-from uavmec.config import Learning
+from cloud.replay import ReplayMemory
+from core.config import Learning
+from core.qnet import ActingNet, Policy
 
 
 @pytest.fixture(autouse=True)
@@ -90,7 +90,7 @@ def test_alpha_rates_by_hand() -> None:
     assert torch.allclose(a, torch.tensor([2.0 / 3.0, 0.9, 0.9]), rtol=0, atol=1e-7)
     # Ablation: 1/sqrt(4) = 0.5 whatever rho.
     assert torch.allclose(alpha_rates(rho, 4, 0.9, balance=False), torch.full((3,), 0.5))
-    # SPEC §4: rho = 1/9, alpha_max = 1 -> 1 up to t = 81, 0.28 at 1e3, 0.09 at 1e4.
+    # MODEL.md §4: rho = 1/9, alpha_max = 1 -> 1 up to t = 81, 0.28 at 1e3, 0.09 at 1e4.
     r9 = np.full(1, 1 / 9)
     assert alpha_rates(r9, 81, 1.0).item() == pytest.approx(1.0)
     assert alpha_rates(r9, 1000, 1.0).item() == pytest.approx(9 / math.sqrt(1000), rel=1e-6)

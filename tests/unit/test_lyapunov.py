@@ -1,4 +1,4 @@
-"""The per-slot allocator P2-B and the baselines (cloud.lyapunov), checked against independent solvers.
+"""The per-slot allocator P2-B and the baselines (core.lyapunov), checked against independent solvers.
 
 * P3-A (f*) and P3-C (p*) closed forms against a bounded 1-D numeric minimisation;
 * psi^{-1} (the Lambert-W stationary point) against 40-digit arithmetic;
@@ -6,7 +6,7 @@
   than 200 instances, edge cases included: relative P2-B gap <= 1e-6, constraints to 1e-9, and the
   allocator's own duality certificate;
 * feasibility and optimality properties on hypothesis-generated instances;
-* the baselines' definitions, the SPEC §4 numbers, and input validation.
+* the baselines' definitions, the MODEL.md §4 numbers, and input validation.
 """
 
 from __future__ import annotations
@@ -23,10 +23,12 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.optimize import minimize_scalar
 
-from agents.edge import compute_power_w, process_bits
-from cloud.lyapunov import (
+from core.channel import offload_bits
+from core.config import Compute, Lyapunov, Radio
+from core.edge import compute_power_w, process_bits
+from core.lyapunov import (
     ALLOCATORS,
-    Allocation,
+    SlotAllocation,
     allocate,
     allocate_edge_only,
     allocate_even,
@@ -38,8 +40,6 @@ from cloud.lyapunov import (
     p2b_lower_bound,
     p2b_objective,
 )
-from twin.channel import offload_bits
-from uavmec.config import Compute, Lyapunov, Radio
 
 COMPUTE = Compute()
 RADIO = Radio()
@@ -53,7 +53,7 @@ CERT_TOL = 1e-9      # allocator's own duality certificate, relative
 
 
 def gains_at(distance_m: np.ndarray | float, fading: np.ndarray | float = 1.0) -> np.ndarray:
-    """Gamma = gam g0 (d0/d)^n_pl (SPEC §1.10)."""
+    """Gamma = gam g0 (d0/d)^n_pl (MODEL.md §1.10)."""
     d = np.asarray(distance_m, dtype=float)
     return np.asarray(fading) * RADIO.g0 * (RADIO.d0_m / d) ** RADIO.path_loss_exp
 
@@ -75,7 +75,7 @@ def _cvx_p3b(q: np.ndarray, g: np.ndarray, V: float, w: np.ndarray, radio: Radio
 
     The rate is written as an exponential cone a exp(r/a) <= a + c y; for conditioning both sides
     are divided by kap = max(c, 1) (r shifted by a ln kap), so the cone's third argument stays O(1)
-    however strong the channel (the substitution x = c p of SPEC §1.11, normalised).
+    however strong the channel (the substitution x = c p of MODEL.md §1.11, normalised).
     """
     k = q.shape[0]
     A = q * radio.bandwidth_hz * TAU / math.log(2.0)
@@ -112,7 +112,7 @@ def reference_objective(q: np.ndarray, g: np.ndarray, V: float, w: np.ndarray, r
     return p2b_objective((f, power, share), q, g, V, weights=w, compute=compute, radio=radio, slot_s=TAU)
 
 
-def assert_feasible(al: Allocation, radio: Radio = RADIO, compute: Compute = COMPUTE) -> None:
+def assert_feasible(al: SlotAllocation, radio: Radio = RADIO, compute: Compute = COMPUTE) -> None:
     k = al.share.shape[0]
     for arr in (al.f_hz, al.p_w, al.share):
         assert arr.shape == (k,) and arr.dtype == np.float64 and np.isfinite(arr).all()
@@ -123,7 +123,7 @@ def assert_feasible(al: Allocation, radio: Radio = RADIO, compute: Compute = COM
     assert math.isfinite(al.objective) and isinstance(al.rounds, int)
 
 
-def certified_gap(al: Allocation, q: np.ndarray, g: np.ndarray, V: float, w: np.ndarray | None = None,
+def certified_gap(al: SlotAllocation, q: np.ndarray, g: np.ndarray, V: float, w: np.ndarray | None = None,
                   radio: Radio = RADIO, compute: Compute = COMPUTE) -> float:
     """(objective - lower bound at the allocator's mu) / max(|objective|, 1): >= 0, 0 when optimal."""
     lb = p2b_lower_bound(al.mu, q, g, V, weights=w, compute=compute, radio=radio, slot_s=TAU)
@@ -179,7 +179,7 @@ def test_power_edge_cases() -> None:
 
 def test_lambert_w_stationary_point_to_40_digits() -> None:
     mpmath = pytest.importorskip("mpmath")
-    from cloud.lyapunov import _psi_u, _u_of_m
+    from core.lyapunov import _psi_u, _u_of_m
 
     mpmath.mp.dps = 40
     m = np.concatenate([np.logspace(-14, 2.7, 300), [1e-3, 1e-2, 0.0999999, 0.1000001]])
@@ -347,7 +347,7 @@ def test_ties_split_the_band_evenly() -> None:
 
 
 def test_degenerate_valley_is_finished_exactly() -> None:
-    # An instance on which the plain alternation creeps (about 0.8 per round, SPEC "Degeneracy"):
+    # An instance on which the plain alternation creeps (about 0.8 per round, MODEL.md "Degeneracy"):
     # after 47 rounds it is still 4e-12 off; with one round allowed the joint step must still land.
     q = np.array([26719.15845013, 28317.10565695, 82448.21439519])
     g = np.array([4.72494690e-14, 8.32843142e-14, 8.02905265e-15])
@@ -413,7 +413,7 @@ def test_lower_bound_is_a_lower_bound(inst: tuple[np.ndarray, np.ndarray, float,
 
 
 # ---------------------------------------------------------------------------------------------
-# Baselines (SPEC §1.12)
+# Baselines (MODEL.md §1.12)
 
 
 def test_registry() -> None:
@@ -457,13 +457,13 @@ def test_baselines_follow_their_definitions() -> None:
 def test_max_load_costs_85_watts_per_uav() -> None:
     mx = allocate_max_load(np.full(9, 1e5), gains_at(np.full(9, 300.0)))
     power = compute_power_w(mx.f_hz, COMPUTE) + mx.p_w
-    np.testing.assert_allclose(power, 85.0, rtol=1e-12)  # 80 W compute + 5 W radio (SPEC §1.12)
-    # and it processes the edge ceiling tau f_max / c_cpu = 3.33e5 bits/slot (SPEC §4)
+    np.testing.assert_allclose(power, 85.0, rtol=1e-12)  # 80 W compute + 5 W radio (MODEL.md §1.12)
+    # and it processes the edge ceiling tau f_max / c_cpu = 3.33e5 bits/slot (MODEL.md §4)
     np.testing.assert_allclose(process_bits(mx.f_hz, COMPUTE, TAU), 1e9 / 3000, rtol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
-# SPEC §4 numbers
+# MODEL.md §4 numbers
 
 
 def test_spec4_frequency_numbers() -> None:
@@ -471,7 +471,7 @@ def test_spec4_frequency_numbers() -> None:
     f = optimal_frequency([1e4, 1e5, 3e5, 6e5], V0, weights=np.full(4, 1 / k))
     np.testing.assert_allclose(f[:3] / 1e9, [0.29, 0.91, 1.58], atol=0.005)
     assert f[3] == COMPUTE.f_max_hz
-    # 0.2 W, 7.6 W, 39.5 W to the digits SPEC gives
+    # 0.2 W, 7.6 W, 39.5 W to the digits MODEL.md gives
     assert [round(x, n) for x, n in zip(compute_power_w(f[:3], COMPUTE), (1, 1, 1), strict=True)] == [0.2, 7.6, 39.5]
     # saturation at Q = f_max^2 3 c_cpu w kappa V / tau = 8e-5 V = 4.8e5 bits
     q_sat = COMPUTE.f_max_hz ** 2 * 3 * COMPUTE.cycles_per_bit * (1 / k) * COMPUTE.kappa * V0 / TAU

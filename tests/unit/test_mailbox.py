@@ -13,8 +13,8 @@ import pytest
 from protocol.codec import encode, encode_weights
 from protocol.keys import Keys
 from protocol.messages import Collection, Message
-from uavmec.bus import Bus, Endpoints, Inbound
-from uavmec.mailbox import Mailbox, Route
+from runtime.bus import Bus, Endpoints, Inbound
+from runtime.mailbox import Mailbox, Route
 
 KEYS = Keys("mailbox-test")
 TOPIC = "uav/*/collect"

@@ -11,7 +11,7 @@ from pettingzoo.test import parallel_api_test
 
 from agents.pilot import agent_streams
 from agents.planners import random_actions
-from uavmec.config import Scenario
+from core.config import Scenario
 from uavmec.engine import RunOptions, run
 from uavmec.marl import UavMecParallelEnv
 

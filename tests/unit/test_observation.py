@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.observation import cell_centres, observe
+from core.config import Scenario
 from twin import world as w
-from uavmec.config import Scenario
 
 SCN = Scenario().with_(sensors={"count": 6000})
 

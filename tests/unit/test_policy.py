@@ -1,4 +1,4 @@
-"""The Mnih Q-network (torch for training, numpy for acting), exploration, epsilon-greedy, weights (SPEC §1.9)."""
+"""The Mnih Q-network (torch for training, numpy for acting), exploration, epsilon-greedy, weights (MODEL.md §1.9)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch import nn
 
-from agents.policy import N_ACTIONS, RAW_FORMAT, ActingNet, Policy, epsilon, param_shapes, select_actions
 from cloud.network import QNetwork, acting_params, parameter_count, weights_payload
-from uavmec.config import Learning
+from core.config import Learning
+from core.qnet import N_ACTIONS, RAW_FORMAT, ActingNet, Policy, epsilon, param_shapes, select_actions
 
 
 def _policy(seed: int, cfg: Learning | None = None) -> Policy:
@@ -30,7 +30,7 @@ def test_parameter_count_and_shapes() -> None:
     assert net.flat_features == 3136
     out = net(torch.zeros(5, 1, 84, 84))
     assert out.shape == (5, N_ACTIONS) and out.dtype == torch.float32
-    # Spatial sizes 84 -> 20 -> 9 -> 7 (SPEC §1.9).
+    # Spatial sizes 84 -> 20 -> 9 -> 7 (MODEL.md §1.9).
     x = torch.zeros(1, 1, 84, 84)
     h1 = net.conv1(x)
     h2 = net.conv2(h1)
@@ -63,7 +63,7 @@ def test_epsilon_schedule() -> None:
     assert epsilon(0, cfg, 5) == pytest.approx(0.97, abs=1e-15)
     assert epsilon(1, cfg, 5) == pytest.approx(0.97 * 0.92, rel=1e-14)
     assert epsilon(2, cfg, 5) == pytest.approx(0.97 * 0.92**2, rel=1e-14)
-    # SPEC §4: 0.035 after 40 path steps.
+    # MODEL.md §4: 0.035 after 40 path steps.
     assert epsilon(40, cfg, 5) == pytest.approx(0.035, abs=5e-4)
     assert epsilon(59, cfg, 5) == pytest.approx(0.97 * 0.92**59, rel=1e-12)
     # Reset every 300 slots = 60 path steps.

@@ -1,11 +1,11 @@
-"""SPEC §1.10-1.11 on a long random collection trace: drift-plus-penalty keeps the edge queues
+"""MODEL.md §1.10-1.11 on a long random collection trace: drift-plus-penalty keeps the edge queues
 bounded where edge-only processing (the most the UAVs can do alone) grows without bound."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from uavmec.config import Scenario
+from core.config import Scenario
 from uavmec.engine import RunOptions, run
 
 SLOTS = 3000
@@ -18,7 +18,7 @@ def _last_half_slope(mean_queue: np.ndarray) -> float:
 
 
 def test_lyapunov_bounded_where_edge_only_grows() -> None:
-    scn = Scenario()  # SPEC defaults: K = 9, L = 20000, V = 6e9
+    scn = Scenario()  # MODEL.md defaults: K = 9, L = 20000, V = 6e9
     lyap = run(scn, RunOptions(slots=SLOTS, policy="random", alloc="lyapunov", progress=False))
     edge = run(scn, RunOptions(slots=SLOTS, policy="random", alloc="edge", progress=False))
     # The world does not depend on the queues: both saw the same collection trace.

@@ -9,15 +9,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.edge import serve
+from core.books import Books
+from core.channel import channel_gain, cloud_distance_m, offload_bits
+from core.config import Scenario, Sensors
+from core.edge import serve
+from core.kinematics import HOVER, action_vectors, waypoints
+from core.terrain import altitude_at, optimal_altitude_m, optimal_elevation_rad
 from twin import sensors as sn
 from twin import world as w
-from twin.channel import channel_gain, cloud_distance_m, offload_bits
-from twin.kinematics import HOVER, action_vectors, waypoints
 from twin.spatial import SpatialIndex
-from twin.terrain import altitude_at, optimal_altitude_m, optimal_elevation_rad
-from uavmec.books import Books
-from uavmec.config import Scenario, Sensors
 
 SMALL = Scenario().with_(sensors={"count": 3000}, fleet={"count": 4})
 xy_strategy = st.lists(st.tuples(st.floats(0, 600), st.floats(0, 400)), min_size=1, max_size=6)
@@ -134,7 +134,7 @@ def test_accounting_identity_every_slot(seed: int, k: int, slots: int) -> None:
 
 
 def test_generation_rate_matches_the_model() -> None:
-    # 20000 sensors x mean 275 bits/slot = 5.5e6 bits/slot (SPEC §4).
+    # 20000 sensors x mean 275 bits/slot = 5.5e6 bits/slot (MODEL.md §4).
     _, final, books = _run_random(Scenario().with_(fleet={"count": 9}), 50, 0)
     assert final.generated_bits / 50 == pytest.approx(5.5e6, rel=0.005)
     assert books[-1].balanced
@@ -165,7 +165,7 @@ def test_kinematics_nine_actions_and_clipping() -> None:
 
 
 def test_optimal_altitude() -> None:
-    # SPEC §1.2: urban, linear averaging: theta* = 55.65 deg, h* = 87.8 m at r_c = 60.
+    # MODEL.md §1.2: urban, linear averaging: theta* = 55.65 deg, h* = 87.8 m at r_c = 60.
     assert math.degrees(optimal_elevation_rad("urban")) == pytest.approx(55.65, abs=0.01)
     assert optimal_altitude_m("urban", 60.0) == pytest.approx(87.8, abs=0.05)
     static, _, _ = w.make_world(Scenario())
@@ -182,11 +182,11 @@ def test_channel_distances_gain_and_spec_rates() -> None:
     assert cloud_distance_m(np.zeros((3, 2)), fixed).tolist() == [250.0] * 3
     g = channel_gain(np.array([1.0]), np.array([300.0]), radio)
     snr = g[0] * 5.0 / ((1 / 9) * radio.noise_w_per_hz * radio.bandwidth_hz)
-    assert snr == pytest.approx(13.9, abs=0.05)  # SPEC §4
+    assert snr == pytest.approx(13.9, abs=0.05)  # MODEL.md §4
     fading = np.random.default_rng(4).standard_exponential(400_000)
     mean = offload_bits(np.full(fading.size, 1 / 9), np.full(fading.size, 5.0),
                         channel_gain(fading, np.full(fading.size, 300.0), radio), radio, 0.5).mean()
-    assert mean == pytest.approx(3.66e5, rel=0.01)  # SPEC §4 table, d = 300, a = 1/9
+    assert mean == pytest.approx(3.66e5, rel=0.01)  # MODEL.md §4 table, d = 300, a = 1/9
     assert offload_bits(np.array([0.0]), np.array([5.0]), g, radio, 0.5)[0] == 0.0
 
 
@@ -199,7 +199,7 @@ def test_queue_update(q: int, a: int, f: float, p: float, share: float, fading: 
     s = serve(np.array([q]), np.array([a]), np.array([f]), np.array([p]), np.array([share]), gain,
               scn.compute, scn.radio, scn.slot_s)
     cap = s.process_capacity_bits[0] + s.offload_capacity_bits[0]
-    assert s.queue_bits[0] == max(q + a - cap, 0)  # SPEC §1.10 with integer capacities
+    assert s.queue_bits[0] == max(q + a - cap, 0)  # MODEL.md §1.10 with integer capacities
     assert s.processed_bits[0] + s.offloaded_bits[0] == min(q + a, cap)
     assert 0 <= s.processed_bits[0] <= s.process_capacity_bits[0]
     assert 0 <= s.offloaded_bits[0] <= s.offload_capacity_bits[0]

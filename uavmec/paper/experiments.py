@@ -1,16 +1,16 @@
-"""The paper's experiments as jobs, run over a process pool (Figs. 4-7; SPEC §2.1 horizons, §2.2 grids).
+"""The paper's experiments as jobs, run over a process pool (Figs. 4-7; MODEL.md §2.1 horizons, §2.2 grids).
 
 Two kinds of job:
 
 * `PathJob`: one engine run (`uavmec.engine.run`) of a path policy; it yields the urgency curve and,
   for the runs Figs. 6/7 need, the collection trace. Path runs use the max-load allocator because
-  nothing on the path layer reads the queues or the resource decisions (SPEC §1.12): the urgency
+  nothing on the path layer reads the queues or the resource decisions (MODEL.md §1.12): the urgency
   and the trace are bitwise the same under any allocator (tests/test_paper_replay.py), and max-load
   is the cheapest to compute.
 * `ReplayJob`: one resource scheme replayed over a recorded trace (`uavmec.paper.replay`).
 
 Runs are shared between figures: the DQN K=9 M=252 run of Fig. 4a is Fig. 4b's balanced run and the
-trace of Figs. 6/7 (SPEC §2.2: Figs. 6/7 use that DQN run). Every job is deterministic in its seed.
+trace of Figs. 6/7 (MODEL.md §2.2: Figs. 6/7 use that DQN run). Every job is deterministic in its seed.
 """
 
 from __future__ import annotations
@@ -27,16 +27,16 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from uavmec.config import Scenario
+from core.config import Scenario
 from uavmec.paper.replay import ReplayResult, Trace, replay, trace_of
 
 FIGURES = ("coverage", "alpha", "gamma", "buffer", "power")
 GAMMAS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
-"""SPEC §2.2 g_disc grid (Fig. 5)."""
+"""MODEL.md §2.2 g_disc grid (Fig. 5)."""
 V_GRID = (1e8, 1e9, 3e9, 6e9, 1e10, 3e10, 1e11)
-"""SPEC §2.2 V grid (Fig. 7), bits^2/W."""
+"""MODEL.md §2.2 V grid (Fig. 7), bits^2/W."""
 DISTANCES_M = (200.0, 250.0, 300.0, 350.0, 400.0)
-"""SPEC §2.2 fixed UAV-cloud distances of the sensitivity panel."""
+"""MODEL.md §2.2 fixed UAV-cloud distances of the sensitivity panel."""
 BUFFER_SCHEMES = ("lyapunov", "even", "edge", "offload")
 FIG6_V = 6e9
 

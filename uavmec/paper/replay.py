@@ -1,8 +1,8 @@
-"""Resource schemes replayed over one recorded collection trace (SPEC §1.12, common random numbers).
+"""Resource schemes replayed over one recorded collection trace (MODEL.md §1.12, common random numbers).
 
 Path planning never reads the queues or the resource decisions, so the bits A_u,k(t) a path run
 collected and its fading gam_k(t) fix everything a resource scheme sees. Replaying a scheme over
-that trace runs exactly the engine's per-slot code (`engine.allocator_for` + `agents.edge.serve`),
+that trace runs exactly the engine's per-slot code (`core.allocate.allocator_for` + `core.edge.serve`),
 so every scheme faces the same arrivals and the same fading, and a replay of the engine's own
 allocator reproduces the engine's queues bit for bit (tests/test_paper_replay.py).
 """
@@ -14,11 +14,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.edge import serve
-from twin.channel import channel_gain, cloud_distance_m
-from uavmec.config import Scenario
-from uavmec.engine import allocator_for
-from uavmec.streams import Stream, rng
+from core.allocate import allocator_for
+from core.channel import channel_gain, cloud_distance_m
+from core.config import Scenario
+from core.edge import serve
+from core.streams import Stream, rng
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -36,7 +36,7 @@ class Trace(NamedTuple):
 
 
 def fading_of(seed: int, slots: int, k: int) -> FloatArray:
-    """gam_k(t) of a run: the twin draws K values of its FADING stream per slot (`twin.channel.draw_fading`),
+    """gam_k(t) of a run: the twin draws K values of its FADING stream per slot (`core.channel.draw_fading`),
     so the first T*K draws of that stream, row by row, are the run's fading."""
     out: FloatArray = rng(seed, Stream.FADING).standard_exponential((slots, k))
     return out
@@ -77,7 +77,7 @@ class ReplayResult(NamedTuple):
 
 
 def replay(trace: Trace, scn: Scenario, alloc: str) -> ReplayResult:
-    """Run scheme `alloc` (a key of cloud.lyapunov.ALLOCATORS) with the scenario's V and radio over the trace."""
+    """Run scheme `alloc` (a key of core.lyapunov.ALLOCATORS) with the scenario's V and radio over the trace."""
     slots, k = trace.collected_bits.shape
     if scn.fleet.count != k:
         raise ValueError(f"trace has {k} UAVs, scenario {scn.fleet.count}")

@@ -8,24 +8,24 @@ from typing import Any
 from uavmec.paper import experiments as ex
 
 DEVIATIONS = [
-    "The paper's figures are empty placeholders (SPEC, header): there are no curve values to match, so each claim "
+    "The paper's figures are empty placeholders (MODEL.md, header): there are no curve values to match, so each claim "
     "is checked ordinally by the numeric test written in its statement (thresholds fixed in "
     "`uavmec/paper/claims.py`, not fitted).",
-    "Where the paper is silent the SPEC §2.2 defaults are the scenario, unchanged: UAV-cloud distance to a gateway at "
-    "the area centre (max(50 m, ground distance)), Adam 2.5e-4, replay 1e5, batch 32, target sync 100, online "
-    "protocol (one epoch = the recorded run, fresh network per run), lam in bits per slot, seed 0.",
-    "Fig. 4a's 'DQN K=9' curve uses M=168 (SPEC C3 assumption); Fig. 5 uses K=9 (the paper does not give K there).",
+    "Where the paper is silent the MODEL.md §2.2 defaults are the scenario, unchanged: UAV-cloud distance to a "
+    "gateway at the area centre (max(50 m, ground distance)), Adam 2.5e-4, replay 1e5, batch 32, target sync 100, "
+    "online protocol (one epoch = the recorded run, fresh network per run), lam in bits per slot, seed 0.",
+    "Fig. 4a's 'DQN K=9' curve uses M=168 (MODEL.md C3 assumption); Fig. 5 uses K=9 (the paper does not give K there).",
     "Figs. 6/7: arrivals come from one recorded DQN run (K=9, M=252, g_disc=0.8, seed 0; the Fig. 4a run), replayed "
-    "for every resource scheme with the same fading sequence (common random numbers, SPEC §1.12). The low-rate "
+    "for every resource scheme with the same fading sequence (common random numbers, MODEL.md §1.12). The low-rate "
     "curves use their own DQN run with lam_l ~ U[125, 150].",
-    "Fig. 6 panels follow the text, not the subcaptions (SPEC §3 item 11): (a) edge-only / offload-only, "
-    "(b) proposed vs even split. Fig. 7 max-load uses f_max, P_max and a = 1/K (SPEC §3 item 12).",
+    "Fig. 6 panels follow the text, not the subcaptions (MODEL.md §3 item 11): (a) edge-only / offload-only, "
+    "(b) proposed vs even split. Fig. 7 max-load uses f_max, P_max and a = 1/K (MODEL.md §3 item 12).",
     "Added, not in the paper: a greedy reference curve in Fig. 4a, a max-load low-rate curve in Fig. 7, and the "
-    "fixed-distance sensitivity panel of Fig. 6 (d = 200..400 m, SPEC §2.2).",
+    "fixed-distance sensitivity panel of Fig. 6 (d = 200..400 m, MODEL.md §2.2).",
     "Engine path runs use the max-load allocator internally: no path-layer quantity reads the queues or the "
-    "allocation (SPEC §1.12), so urgency and the recorded trace are bitwise the same under any scheme "
+    "allocation (MODEL.md §1.12), so urgency and the recorded trace are bitwise the same under any scheme "
     "(tests/test_paper_replay.py); the resource schemes are then replayed over the trace.",
-    "'Fluctuation'/'stability' is the std of urgency(t) over the window (SPEC §2.2); Fig. 5's variance is each "
+    "'Fluctuation'/'stability' is the std of urgency(t) over the window (MODEL.md §2.2); Fig. 5's variance is each "
     "run's variance over its slots, averaged over the Monte Carlo runs.",
 ]
 
@@ -71,7 +71,7 @@ def _sensitivity(c: dict[str, Any]) -> str:
 def _failing(claims: list[dict[str, Any]]) -> list[str]:
     bad = [c for c in claims if not c["holds"]]
     if not bad:
-        return ["Every claim holds under the SPEC defaults."]
+        return ["Every claim holds under the MODEL.md defaults."]
     out: list[str] = []
     for c in bad:
         ev = ", ".join(f"{k} = {_fmt(v)}" for k, v in c["evidence"].items())
@@ -124,7 +124,7 @@ def write(summary: dict[str, Any], claims: list[dict[str, Any]], pictures: list[
         f"(Fig. 5).  ",
         f"Wall time: {meta['wall_s']:.0f} s on {meta['workers']} worker process(es), {meta['cpus']} CPU cores "
         f"({meta['jobs']} jobs; {meta['cpu_s']:.0f} s of job time summed over the workers).  ",
-        f"Claims: {held} of {len(claims)} hold under the SPEC defaults.", "",
+        f"Claims: {held} of {len(claims)} hold under the MODEL.md defaults.", "",
         "## Claims", "", *_claims_table(claims), "",
         "## Failing claims: evidence and sensitivity", "", *_failing(claims),
     ]

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from uavmec.paper import experiments as ex
 
 EARLY_FRACTION = 0.2
-"""Early window for "fluctuates early" (C5): the first 20% of the run (2000 of 10000 slots, SPEC §2.2)."""
+"""Early window for "fluctuates early" (C5): the first 20% of the run (2000 of 10000 slots, MODEL.md §2.2)."""
 
 
 def slope_per_slot(y: NDArray[np.float64]) -> float:
@@ -24,7 +24,7 @@ def slope_per_slot(y: NDArray[np.float64]) -> float:
 
 
 def curve_stats(u: NDArray[np.float64]) -> dict[str, float]:
-    """Mean and fluctuation (std over the window, SPEC §2.2 'stability') of an urgency curve."""
+    """Mean and fluctuation (std over the window, MODEL.md §2.2 'stability') of an urgency curve."""
     n_early = max(2, round(EARLY_FRACTION * u.shape[0]))
     half = u.shape[0] // 2
     return {"mean": float(u.mean()), "std": float(u.std()),
@@ -49,7 +49,7 @@ def _sem(x: NDArray[np.float64]) -> float:
 
 def gamma(res: ex.Results, plan: ex.Plan) -> dict[str, Any]:
     """Per M and g_disc: the mean over runs of each run's mean urgency and of its variance over the
-    run (SPEC §2.2 'Fig. 5 variance'), with standard errors over the runs."""
+    run (MODEL.md §2.2 'Fig. 5 variance'), with standard errors over the runs."""
     out: dict[str, Any] = {}
     for sight in (2, 3):
         rows = []

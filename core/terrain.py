@@ -1,4 +1,4 @@
-"""Terrain: Al-Hourani air-ground path loss, the optimal altitude, and the region map (SPEC §1.2, §2.2).
+"""Terrain: Al-Hourani air-ground path loss, the optimal altitude, and the region map (MODEL.md §1.2, §2.2).
 
 The altitude changes no simulated bit (the sensor link is a fixed 2000 bit/s inside r_c); it is what a
 flight controller is told to hold, and what the twin reports.
@@ -12,7 +12,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from uavmec.config import ENVIRONMENTS, Area, Terrain
+from core.config import ENVIRONMENTS, Area, Terrain
 
 FloatArray = NDArray[np.float64]
 
@@ -39,7 +39,7 @@ def _edge_loss_slope(theta: float, a_env: float, b_env: float, eta0: float, eta1
 def optimal_elevation_rad(environment: str, iterations: int = 200) -> float:
     """theta_b* = argmin F(theta) on (0, 90 deg): a grid bracket, then bisection on F' (paper eq. (opt_h)).
 
-    Path-loss factors are averaged linearly (paper eq. (pl3), SPEC §3 item 7).
+    Path-loss factors are averaged linearly (paper eq. (pl3), MODEL.md §3 item 7).
     """
     a_env, b_env, eta0_db, eta1_db = ENVIRONMENTS[environment]
     eta0, eta1 = 10.0 ** (eta0_db / 10.0), 10.0 ** (eta1_db / 10.0)
@@ -56,7 +56,7 @@ def optimal_elevation_rad(environment: str, iterations: int = 200) -> float:
 
 
 def optimal_altitude_m(environment: str, coverage_radius_m: float) -> float:
-    """h* = r_c tan(theta_b*): 87.8 m for urban at r_c = 60 (SPEC §1.2)."""
+    """h* = r_c tan(theta_b*): 87.8 m for urban at r_c = 60 (MODEL.md §1.2)."""
     return coverage_radius_m * math.tan(optimal_elevation_rad(environment))
 
 

@@ -1,4 +1,4 @@
-"""UAV-to-cloud channel: distances, block fading, gain and the offload rate (SPEC §1.10, §2.2).
+"""UAV-to-cloud channel: distances, block fading, gain and the offload rate (MODEL.md §1.10, §2.2).
 
 Pure numpy over the fleet axis K. The rate formula lives here once; the allocator (cloud) and the
 edge queue (agents) both call it.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from uavmec.config import Radio
+from core.config import Radio
 
 FloatArray = NDArray[np.float64]
 

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 
 from protocol.codec import ProtocolError, decode_weights
 from protocol.messages import Message, WeightsHeader
-from uavmec.bus import Bus, Inbound
+from runtime.bus import Bus, Inbound
 
 
 class Route(NamedTuple):

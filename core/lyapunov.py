@@ -1,4 +1,4 @@
-"""Per-slot resource allocation: the drift-plus-penalty problem P2-B and the baselines (SPEC §1.10-1.12).
+"""Per-slot resource allocation: the drift-plus-penalty problem P2-B and the baselines (MODEL.md §1.10-1.12).
 
 Every slot the cloud sees the queues Q_k(t) (bits) and the UAV-cloud gains Gamma_k(t) (linear) of the
 K UAVs and picks, for all of them at once, the CPU frequency f_k (Hz), the transmit power p_k (W) and
@@ -7,31 +7,31 @@ the bandwidth share a_k (dimensionless) that solve
     P2-B:  min  - sum_k Q_k (D_l,k + D_tm,k)  +  V sum_k w_k (kappa f_k^3 + p_k)
            s.t. sum_k a_k <= 1,  a_k >= eps_bw,  0 <= f_k <= f_max,  0 <= p_k <= P_max,
 
-with D_l = tau f / c_cpu (`agents.edge.process_bits`) and D_tm = a W tau log2(1 + Gamma p/(a N0 W))
-(`twin.channel.offload_bits`). The objective is in bits^2 (queue bits times served bits; V is in
+with D_l = tau f / c_cpu (`core.edge.process_bits`) and D_tm = a W tau log2(1 + Gamma p/(a N0 W))
+(`core.channel.offload_bits`). The objective is in bits^2 (queue bits times served bits; V is in
 bits^2/W). It splits (paper eq. subp1/subp2) into
 
 * P3-A, the f-part, separable, closed form (paper eq. fopt), `optimal_frequency`;
 * P3-B, the (p, a)-part, jointly convex (D_tm is a perspective), solved by the paper's alternation:
   P3-C (p for fixed a, closed form, `optimal_power`) and P3-D (a for fixed p, dual decomposition,
-  `optimal_share`), SPEC §1.11.
+  `optimal_share`), MODEL.md §1.11.
 
-How P3-B is solved (SPEC §1.11, with its stopping rules from `uavmec.config.Lyapunov`):
+How P3-B is solved (MODEL.md §1.11, with its stopping rules from `core.config.Lyapunov`):
 
 1. Alternation. Start at a = 1/K. Each round: p = P3-C(a), then a = P3-D(p). P3-D maximises the
    dual D(mu) = -mu + sum_k g_k(mu) by an exact, bracketed search on mu over [0, mu_hi],
    mu_hi = max_k Q_k W tau psi(c_k/eps_bw) (safeguarded Newton steps on sum_k a_k(mu) = 1 that fall
    back to bisection; at most `mu_iterations`, until |sum a - 1| <= `mu_tol`), with the stationary
    point a_k^s(mu) = c_k z/(1 - z), z = -W0(-exp(-(m+1))), m = mu ln2/(Q_k W tau), in closed form
-   (SPEC "The stationary point in closed form"). The alternation stops when max |delta a| <
+   (MODEL.md "The stationary point in closed form"). The alternation stops when max |delta a| <
    `alternation_tol`, when the objective is flat (a round improves it by less than
    `alternation_tol` relative, or by less than half the duality gap left after the round before),
    when the point is certified optimal (below), or after `alternation_rounds`.
 2. Certificate. The joint problem (p eliminated by P3-C) has a closed-form dual function too, so
    the duality gap of the current point at the current mu is computed every round; a fixed point of
-   the alternation has gap 0. At realistic loads (p* = P_max almost always, SPEC §4) round 1 is
+   the alternation has gap 0. At realistic loads (p* = P_max almost always, MODEL.md §4) round 1 is
    already certified.
-3. Degeneracy (SPEC "Degeneracy to know about"). Where p is not clipped, p is proportional to a, so
+3. Degeneracy (MODEL.md "Degeneracy to know about"). Where p is not clipped, p is proportional to a, so
    that UAV's joint (p, a) cost is linear in a and the alternation creeps along a flat valley
    (geometrically, by about 0.8 per round in bad cases). Unless certified, the alternation is
    finished by one exact dual solve of the *joint* problem: each UAV's joint response a_k(mu) is
@@ -40,7 +40,7 @@ How P3-B is solved (SPEC §1.11, with its stopping rules from `uavmec.config.Lya
    left over is split among the indifferent UAVs by interpolating between the two sides of the
    jump. That point is kept if it is no worse than the alternation's.
 4. Feasibility is exact by construction: the shares above the floor are rescaled so that
-   sum a = 1 exactly (the SPEC's slack sharing "in proportion to (a_k - eps_bw)", applied with
+   sum a = 1 exactly (the MODEL.md's slack sharing "in proportion to (a_k - eps_bw)", applied with
    either sign), a >= eps_bw, and p, f are clipped into their boxes.
 
 UAVs with Q_k = 0 or c_k = Gamma_k p_k/(N0 W) = 0 get a_k = eps_bw; if every UAV is such, a = 1/K.
@@ -62,9 +62,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import lambertw
 
-from agents.edge import compute_power_w, process_bits
-from twin.channel import offload_bits
-from uavmec.config import Compute, Lyapunov, Radio
+from core.channel import offload_bits
+from core.config import Compute, Lyapunov, Radio
+from core.edge import compute_power_w, process_bits
 
 FloatArray = NDArray[np.float64]
 
@@ -83,8 +83,8 @@ _M_TINY = 1e-300
 _GAP_RTOL = 1e-12
 
 
-class Allocation(NamedTuple):
-    """One slot's decision for all K UAVs (SPEC §1.10). Arrays are float64, shape (K,)."""
+class SlotAllocation(NamedTuple):
+    """One slot's decision for all K UAVs (MODEL.md §1.10). Arrays are float64, shape (K,)."""
 
     f_hz: FloatArray
     """CPU frequency f_k, Hz, in [0, f_max]."""
@@ -201,7 +201,7 @@ def _power(a: FloatArray, pr: _P3B) -> FloatArray:
 
 # ---------------------------------------------------------------------------------------------
 # psi and its inverse.  psi(x) = ln(1+x) - x/(1+x) is the marginal value (per unit A) of bandwidth
-# share when the SNR per share is x (SPEC §1.11); in u = ln(1+x) it reads psi = u + exp(-u) - 1.
+# share when the SNR per share is x (MODEL.md §1.11); in u = ln(1+x) it reads psi = u + exp(-u) - 1.
 
 
 def _psi_u(u: FloatArray) -> FloatArray:
@@ -216,7 +216,7 @@ def _psi_u(u: FloatArray) -> FloatArray:
 def _u_of_m(m: FloatArray) -> FloatArray:
     """u = ln(1 + x) with psi(x) = m, for m >= 0 (u = inf where m is huge), shape of m.
 
-    Closed form (SPEC "The stationary point in closed form"): z = -W0(-exp(-(m+1))) = 1/(1+x), and
+    Closed form (MODEL.md "The stationary point in closed form"): z = -W0(-exp(-(m+1))) = 1/(1+x), and
     since W e^W = -exp(-(m+1)), u = -ln z = m + 1 + W. Near W0's branch point (m small) W -> -1
     and digits are lost (relative error about 1e-16/m), so there u is refined by Halley steps from
     the inverse series s + s^2/6 + s^3/36, s = sqrt(2m), on the series-accurate psi.
@@ -237,7 +237,7 @@ def _u_of_m(m: FloatArray) -> FloatArray:
 
 
 # ---------------------------------------------------------------------------------------------
-# The exact dual search over mu (SPEC §1.11), shared by P3-D (fixed p) and the joint step
+# The exact dual search over mu (MODEL.md §1.11), shared by P3-D (fixed p) and the joint step
 
 
 class _Piece(NamedTuple):
@@ -277,7 +277,7 @@ def _response(mu: float, pc: _Piece, eps: float, left: bool = False, *,
 
 
 def _rescale(a: FloatArray, eps: float, budget: float) -> FloatArray:
-    """Shares with sum exactly `budget`: the parts above eps rescaled, SPEC's slack sharing "in
+    """Shares with sum exactly `budget`: the parts above eps rescaled, MODEL.md's slack sharing "in
     proportion to (a_k - eps_bw)" applied with either sign (it also removes an excess <= mu_tol)."""
     excess = a - eps
     total = float(excess.sum())
@@ -333,7 +333,7 @@ def _newton(pc: _Piece, eps: float, budget: float, lo: float, hi: float, mu0: fl
 
 
 def _dual_share(pc: _Piece, k: int, eps: float, mu0: float, control: Lyapunov) -> tuple[FloatArray, float]:
-    """Exact dual solve of the bandwidth split among the UAVs in `pc` (SPEC §1.11).
+    """Exact dual solve of the bandwidth split among the UAVs in `pc` (MODEL.md §1.11).
 
     Maximises D(mu) = -mu + sum_k g_k(mu) over mu in [0, mu_hi], i.e. finds sum_k a_k(mu) = 1.
     Returns the shares, shape (K,) (the UAVs outside `pc` at eps), and mu.
@@ -344,7 +344,7 @@ def _dual_share(pc: _Piece, k: int, eps: float, mu0: float, control: Lyapunov) -
     if float(n) <= budget:  # mu = 0 is already feasible: a = 1 (only K = 1)
         out[pc.idx] = 1.0
         return out, 0.0
-    # mu_hi = max_k A_k psi(c_k/eps) puts every UAV at the floor (SPEC §1.11); all jumps lie below.
+    # mu_hi = max_k A_k psi(c_k/eps) puts every UAV at the floor (MODEL.md §1.11); all jumps lie below.
     mu_hi = float(np.max(pc.A * _psi_u(np.log1p(pc.c / eps))))
     if n * eps >= budget:  # K eps_bw = 1: no room above the floor; mu_hi is a dual optimum
         return out, mu_hi
@@ -367,7 +367,7 @@ def _dual_share(pc: _Piece, k: int, eps: float, mu0: float, control: Lyapunov) -
                 a_l = _response(hi, pc, eps, left=True)[0]
                 s_r, s_l = float(a_r.sum()), float(a_l.sum())
                 if s_l > budget:
-                    # mu* = hi sits on a jump (SPEC "Degeneracy"): the UAVs indifferent there split
+                    # mu* = hi sits on a jump (MODEL.md "Degeneracy"): the UAVs indifferent there split
                     # what is left, by interpolation between the two sides of the jump.
                     t = (budget - s_r) / (s_l - s_r)
                     out[pc.idx] = _rescale(a_r + t * (a_l - a_r), eps, budget)
@@ -389,7 +389,7 @@ def _share_for_power(p: FloatArray, pr: _P3B, mu0: float, control: Lyapunov) -> 
 
 
 def _joint_piece(pr: _P3B) -> _Piece | None:
-    """The joint (p, a) problem per UAV, p eliminated by P3-C (SPEC "Degeneracy"); None if all idle.
+    """The joint (p, a) problem per UAV, p eliminated by P3-C (MODEL.md "Degeneracy"); None if all idle.
 
     With theta = A b/lam, the SNR per share that the unclipped P3-C power reaches, UAV k is worth
     serving only if theta > 1. Its joint response is then a_sat(mu) = b P_max / x(mu/A) (full power)
@@ -421,11 +421,11 @@ def _dual_value(mu: float, pr: _P3B, pc: _Piece | None) -> float:
 
 
 def _solve_p3b(pr: _P3B, control: Lyapunov) -> tuple[FloatArray, FloatArray, float, int]:
-    """(share, power, mu, rounds) solving P3-B (SPEC §1.11): the alternation, then if needed the
+    """(share, power, mu, rounds) solving P3-B (MODEL.md §1.11): the alternation, then if needed the
     exact joint step.
 
     Each round: p = P3-C(a), a = P3-D(p) (warm-started at the last mu), p = P3-C(a). The alternation
-    stops when (i) max |delta a| < `alternation_tol` (SPEC), (ii) the objective is flat: the round
+    stops when (i) max |delta a| < `alternation_tol` (MODEL.md), (ii) the objective is flat: the round
     improved it by less than `alternation_tol` relative, or by less than half the duality gap left
     after the previous round (the degenerate valley), (iii) the point is certified: its duality gap
     on the joint problem at the round's mu is below _GAP_RTOL |objective| (a fixed point of the
@@ -477,8 +477,8 @@ def optimal_frequency(queue_bits: ArrayLike, V: float = 6e9, *, weights: ArrayLi
                       compute: Compute = DEFAULT_COMPUTE, slot_s: float = 0.5) -> FloatArray:
     """P3-A (paper eq. fopt): f_k* = min(f_max, sqrt(tau Q_k / (3 c_cpu w_k kappa V))), Hz, shape (K,).
 
-    The minimiser over [0, f_max] of -(tau Q_k/c_cpu) f + V w_k kappa f^3 (SPEC §1.11; sign as in
-    SPEC §3 item 3). Where V w_k kappa = 0 it is f_max if Q_k > 0, else 0.
+    The minimiser over [0, f_max] of -(tau Q_k/c_cpu) f + V w_k kappa f^3 (MODEL.md §1.11; sign as in
+    MODEL.md §3 item 3). Where V w_k kappa = 0 it is f_max if Q_k > 0, else 0.
     """
     q = _vector("queue_bits", queue_bits)
     w = np.full(q.shape[0], 1.0 / q.shape[0]) if weights is None else _vector("weights", weights, q.shape[0])
@@ -493,7 +493,7 @@ def optimal_power(
     """P3-C: p_k* = min(max(a_k W (Q_k tau/(V w_k ln 2) - N0/Gamma_k), 0), P_max), W, shape (K,).
 
     The minimiser over [0, P_max] of -Q_k a_k W tau log2(1 + Gamma_k p/(a_k N0 W)) + V w_k p for
-    the given shares `share` (shape (K,), a_k > 0) (SPEC §1.11). Where V w_k = 0 it is P_max (if
+    the given shares `share` (shape (K,), a_k > 0) (MODEL.md §1.11). Where V w_k = 0 it is P_max (if
     Q_k Gamma_k > 0); where Q_k Gamma_k = 0 it is 0.
     """
     q, g, v, w = _check_inputs(queue_bits, gain, V, weights, radio, slot_s)
@@ -507,7 +507,7 @@ def optimal_share(p_w: ArrayLike, queue_bits: ArrayLike, gain: ArrayLike, *, rad
     """P3-D: the shares a (shape (K,)) for fixed powers p_w (W, shape (K,)), and the multiplier mu.
 
     Minimises -sum_k Q_k W tau a_k log2(1 + Gamma_k p_k/(a_k N0 W)) s.t. sum a <= 1, a >= eps_bw by
-    the exact dual search of SPEC §1.11; mu is in bits^2 per unit share. UAVs with Q_k = 0 or
+    the exact dual search of MODEL.md §1.11; mu is in bits^2 per unit share. UAVs with Q_k = 0 or
     p_k Gamma_k = 0 get eps_bw; if every UAV does, a = 1/K.
     """
     q, g, _, w = _check_inputs(queue_bits, gain, 0.0, None, radio, slot_s)
@@ -517,13 +517,13 @@ def optimal_share(p_w: ArrayLike, queue_bits: ArrayLike, gain: ArrayLike, *, rad
 
 
 def p2b_objective(
-    alloc_or_arrays: Allocation | tuple[ArrayLike, ArrayLike, ArrayLike],
+    alloc_or_arrays: SlotAllocation | tuple[ArrayLike, ArrayLike, ArrayLike],
     queue_bits: ArrayLike, gain: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
 ) -> float:
-    """P2-B value -sum_k Q_k (D_l,k + D_tm,k) + V sum_k w_k (kappa f_k^3 + p_k), bits^2 (SPEC §1.11).
+    """P2-B value -sum_k Q_k (D_l,k + D_tm,k) + V sum_k w_k (kappa f_k^3 + p_k), bits^2 (MODEL.md §1.11).
 
-    `alloc_or_arrays` is an `Allocation` or a tuple (f_hz, p_w, share) of shape-(K,) arrays. Uses
+    `alloc_or_arrays` is an `SlotAllocation` or a tuple (f_hz, p_w, share) of shape-(K,) arrays. Uses
     `process_bits`, `offload_bits` and `compute_power_w`, the formulas the queues are served with.
     Feasibility is not checked here.
     """
@@ -531,7 +531,7 @@ def p2b_objective(
     f_in: ArrayLike
     p_in: ArrayLike
     a_in: ArrayLike
-    if isinstance(alloc_or_arrays, Allocation):
+    if isinstance(alloc_or_arrays, SlotAllocation):
         f_in, p_in, a_in = alloc_or_arrays.f_hz, alloc_or_arrays.p_w, alloc_or_arrays.share
     else:
         f_in, p_in, a_in = alloc_or_arrays
@@ -555,7 +555,7 @@ def p2b_lower_bound(
     """A lower bound on the optimal P2-B value, bits^2, for any multiplier mu >= 0 (bits^2/share).
 
     The exact f-part (P3-A) plus the dual function D(mu) of P3-B with sum a <= 1 relaxed (weak
-    duality); at mu = `Allocation.mu` of `allocate` it equals `Allocation.objective` up to rounding,
+    duality); at mu = `SlotAllocation.mu` of `allocate` it equals `SlotAllocation.objective` up to rounding,
     which certifies the allocation as optimal.
     """
     q, g, v, w = _check_inputs(queue_bits, gain, V, weights, radio, slot_s)
@@ -571,20 +571,20 @@ def p2b_lower_bound(
 
 def _finish(f: FloatArray, p: FloatArray, a: FloatArray, q: FloatArray, g: FloatArray, v: float,
             w: FloatArray, compute: Compute, radio: Radio, slot_s: float, rounds: int,
-            mu: float) -> Allocation:
+            mu: float) -> SlotAllocation:
     # Inputs were validated by the caller and f, p, a are its float64 arrays: no second check.
     obj = _objective(f, p, a, q, g, v, w, compute, radio, slot_s)
     if not math.isfinite(obj):
         raise ValueError("queue_bits, gain or V too large: the P2-B objective overflows float64")
-    return Allocation(f, p, a, obj, rounds, mu)
+    return SlotAllocation(f, p, a, obj, rounds, mu)
 
 
 def allocate(
     queue_bits: ArrayLike, gain: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
     control: Lyapunov = DEFAULT_CONTROL,
-) -> Allocation:
-    """The proposed scheme: the optimum of P2-B for one slot (SPEC §1.11; paper Sec. IV-B).
+) -> SlotAllocation:
+    """The proposed scheme: the optimum of P2-B for one slot (MODEL.md §1.11; paper Sec. IV-B).
 
     queue_bits: Q_k(t), bits, shape (K,); gain: Gamma_k(t) = gam_k g0 (d0/d_k)^n_pl, linear, shape
     (K,); V: bits^2/W; weights: w_k, shape (K,), default 1/K; slot_s: tau, s. f from P3-A (closed
@@ -603,8 +603,8 @@ def allocate_even(
     queue_bits: ArrayLike, gain: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
     control: Lyapunov = DEFAULT_CONTROL,
-) -> Allocation:
-    """Even-bandwidth baseline (SPEC §1.12): a = 1/K, f = f* (P3-A), p = p*(a = 1/K) (P3-C)."""
+) -> SlotAllocation:
+    """Even-bandwidth baseline (MODEL.md §1.12): a = 1/K, f = f* (P3-A), p = p*(a = 1/K) (P3-C)."""
     q, g, v, w = _check_inputs(queue_bits, gain, V, weights, radio, slot_s)
     a = np.full(q.shape[0], 1.0 / q.shape[0])
     with np.errstate(all="ignore"):
@@ -617,8 +617,8 @@ def allocate_edge_only(
     queue_bits: ArrayLike, gain: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
     control: Lyapunov = DEFAULT_CONTROL,
-) -> Allocation:
-    """Edge-only baseline (SPEC §1.12): f = f* (P3-A), p = 0 (nothing offloaded), a = 1/K (unused)."""
+) -> SlotAllocation:
+    """Edge-only baseline (MODEL.md §1.12): f = f* (P3-A), p = 0 (nothing offloaded), a = 1/K (unused)."""
     q, g, v, w = _check_inputs(queue_bits, gain, V, weights, radio, slot_s)
     k = q.shape[0]
     with np.errstate(all="ignore"):
@@ -630,8 +630,8 @@ def allocate_offload_only(
     queue_bits: ArrayLike, gain: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
     control: Lyapunov = DEFAULT_CONTROL,
-) -> Allocation:
-    """Offload-only baseline (SPEC §1.12): f = 0, (p, a) the P3-B optimum exactly as in `allocate`."""
+) -> SlotAllocation:
+    """Offload-only baseline (MODEL.md §1.12): f = 0, (p, a) the P3-B optimum exactly as in `allocate`."""
     q, g, v, w = _check_inputs(queue_bits, gain, V, weights, radio, slot_s)
     with np.errstate(all="ignore"):
         a, p, mu, rounds = _solve_p3b(_coefficients(q, g, v, w, radio, slot_s), control)
@@ -642,15 +642,15 @@ def allocate_max_load(
     queue_bits: ArrayLike, gain: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
     control: Lyapunov = DEFAULT_CONTROL,
-) -> Allocation:
-    """Max-processing-load baseline (SPEC §1.12): f = f_max, p = P_max, a = 1/K (85 W per UAV)."""
+) -> SlotAllocation:
+    """Max-processing-load baseline (MODEL.md §1.12): f = f_max, p = P_max, a = 1/K (85 W per UAV)."""
     q, g, v, w = _check_inputs(queue_bits, gain, V, weights, radio, slot_s)
     k = q.shape[0]
     return _finish(np.full(k, compute.f_max_hz), np.full(k, radio.p_max_w), np.full(k, 1.0 / k),
                    q, g, v, w, compute, radio, slot_s, 0, 0.0)
 
 
-Allocator = Callable[..., Allocation]
+Allocator = Callable[..., SlotAllocation]
 """Signature shared by every scheme: (queue_bits, gain, V, *, weights, compute, radio, slot_s, control)."""
 
 ALLOCATORS: dict[str, Allocator] = {
@@ -660,4 +660,4 @@ ALLOCATORS: dict[str, Allocator] = {
     "offload": allocate_offload_only,
     "maxload": allocate_max_load,
 }
-"""Resource schemes by name (SPEC §1.12): the proposed one and the four baselines."""
+"""Resource schemes by name (MODEL.md §1.12): the proposed one and the four baselines."""

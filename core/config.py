@@ -1,6 +1,6 @@
 """Scenario configuration: frozen, typed dataclasses with the paper's scenario as defaults.
 
-Every parameter of SPEC §2.1 (given by the paper) and §2.2 (settled defaults) lives here, once.
+Every parameter of MODEL.md §2.1 (given by the paper) and §2.2 (settled defaults) lives here, once.
 Sections nest into one `Scenario`; sweeps use `dataclasses.replace`, files use TOML
 (`load_scenario` / `save_scenario`). Every instance is validated on construction, so a bad value
 from a file, the CLI or `replace` fails with a `ConfigError` naming the field.
@@ -46,7 +46,7 @@ class _Section:
 
 @dataclass(frozen=True)
 class Area(_Section):
-    """The served rectangle, ground coordinates x in [0, width], y in [0, height] (SPEC §1.1)."""
+    """The served rectangle, ground coordinates x in [0, width], y in [0, height] (MODEL.md §1.1)."""
 
     width_m: float = _f(600.0, "extent along x (north in MAVLink local NED)", lo=0, lo_open=True)
     height_m: float = _f(400.0, "extent along y (east in MAVLink local NED)", lo=0, lo_open=True)
@@ -58,7 +58,7 @@ class Area(_Section):
 
 @dataclass(frozen=True)
 class Sensors(_Section):
-    """The L ground sensors and their data (SPEC §1.4-1.6)."""
+    """The L ground sensors and their data (MODEL.md §1.4-1.6)."""
 
     count: int = _f(20000, "number of sensors L", lo=1)
     rate_min_bits: float = _f(250.0, "lower end of the per-sensor mean rate lam_l ~ U[min, max], bits/slot", lo=0)
@@ -73,7 +73,7 @@ class Sensors(_Section):
 
 @dataclass(frozen=True)
 class Fleet(_Section):
-    """The K UAV base stations and their motion (SPEC §1.3, §1.5)."""
+    """The K UAV base stations and their motion (MODEL.md §1.3, §1.5)."""
 
     count: int = _f(9, "number of UAVs K", lo=1, hi=250)
     coverage_radius_m: float = _f(60.0, "r_c: a sensor within this ground distance can upload", lo=0, lo_open=True)
@@ -83,7 +83,7 @@ class Fleet(_Section):
 
 @dataclass(frozen=True)
 class Terrain(_Section):
-    """Regions of Al-Hourani environments, each UAV at the optimal altitude of its region (SPEC §1.2)."""
+    """Regions of Al-Hourani environments, each UAV at the optimal altitude of its region (MODEL.md §1.2)."""
 
     regions_x: int = _f(5, "regions along x", lo=1)
     regions_y: int = _f(4, "regions along y", lo=1)
@@ -102,7 +102,7 @@ class Terrain(_Section):
 
 @dataclass(frozen=True)
 class Compute(_Section):
-    """The UAV's on-board edge processor (SPEC §1.10)."""
+    """The UAV's on-board edge processor (MODEL.md §1.10)."""
 
     f_max_hz: float = _f(2e9, "maximum CPU frequency", lo=0)
     kappa: float = _f(1e-26, "effective switched capacitance: p = kappa f^3", lo=0)
@@ -111,7 +111,7 @@ class Compute(_Section):
 
 @dataclass(frozen=True)
 class Radio(_Section):
-    """The UAV-to-cloud link (SPEC §1.10, §2.2)."""
+    """The UAV-to-cloud link (MODEL.md §1.10, §2.2)."""
 
     bandwidth_hz: float = _f(2e6, "W, shared by all UAVs", lo=0, lo_open=True)
     p_max_w: float = _f(5.0, "maximum transmit power", lo=0)
@@ -135,7 +135,7 @@ class Radio(_Section):
 
 @dataclass(frozen=True)
 class Lyapunov(_Section):
-    """Drift-plus-penalty control and its solver's stopping rules (SPEC §1.11, §2.2)."""
+    """Drift-plus-penalty control and its solver's stopping rules (MODEL.md §1.11, §2.2)."""
 
     V: float = _f(6e9, "penalty weight, bits^2/W", lo=0)
     alternation_rounds: int = _f(50, "P3-B alternation: at most this many rounds", lo=1)
@@ -146,7 +146,7 @@ class Lyapunov(_Section):
 
 @dataclass(frozen=True)
 class Learning(_Section):
-    """Observation (Alg. 3), DQN (Alg. 1) and exploration (SPEC §1.7-1.9, §2.2)."""
+    """Observation (Alg. 3), DQN (Alg. 1) and exploration (MODEL.md §1.7-1.9, §2.2)."""
 
     sight_m: int = _f(3, "cell side delta in metres: 2 (M = 168) or 3 (M = 252)", lo=1, hi=10)
     grid: int = _f(84, "R, cells per side of the observation", lo=8, hi=512)
@@ -205,7 +205,7 @@ class Scenario(_Section):
         return dataclasses.replace(self, **changes)
 
 
-# Al-Hourani 2014 environments: (a_env, b_env, eta_LOS dB, eta_NLOS dB) (SPEC §2.2).
+# Al-Hourani 2014 environments: (a_env, b_env, eta_LOS dB, eta_NLOS dB) (MODEL.md §2.2).
 ENVIRONMENTS: dict[str, tuple[float, float, float, float]] = {
     "suburban": (4.88, 0.43, 0.1, 21.0),
     "urban": (9.61, 0.16, 1.0, 20.0),

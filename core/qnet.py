@@ -1,10 +1,10 @@
-"""The DQN path planner's acting side: the network in numpy, exploration and epsilon-greedy (SPEC §1.9).
+"""The DQN path planner's acting side: the network in numpy, exploration and epsilon-greedy (MODEL.md §1.9).
 
 Pure numpy (agent processes need no torch; the learner trains the same network in torch,
 `cloud.network.QNetwork`). One network is shared by all K UAVs and trained centrally; the engine
 and the distributed agents act through `Policy`, whose weights come as RAW_FORMAT payloads.
 
-Reproducibility (DESIGN.md §2):
+Reproducibility (ARCHITECTURE.md §2):
 
 * `select_actions` always consumes the same amount of its random stream (K uniforms, then K random
   actions), whatever the outcome, so an agent's stream stays in step with the engine's.
@@ -22,10 +22,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 
-from uavmec.config import Learning
-
-N_ACTIONS = 9
-"""|Psi|: headings m*pi/4, m = 0..7, plus hover (index 8) (SPEC §1.3)."""
+from core.config import Learning
+from core.kinematics import N_ACTIONS
 
 FloatArray = NDArray[np.float32]
 RAW_FORMAT = "uavmec.qnet.f32le/1"
@@ -61,7 +59,7 @@ def param_shapes(grid: int = 84, n_actions: int = N_ACTIONS) -> dict[str, tuple[
 
 
 class ActingNet:
-    """The Q-network's forward pass in numpy, for acting (SPEC §1.9 architecture).
+    """The Q-network's forward pass in numpy, for acting (MODEL.md §1.9 architecture).
 
     Every layer is one float32 matrix product per sample (im2col + matmul for the convolutions),
     so a sample's Q-values do not depend on the batch it is in: the engine's batched call over K
@@ -122,7 +120,7 @@ def _conv(x: NDArray[np.float32], w: NDArray[np.float32], b: NDArray[np.float32]
 
 
 # ---------------------------------------------------------------------------------------------
-# Exploration (SPEC §1.9, §2.2 "eps_x reset unit", §4 "Exploration and alpha")
+# Exploration (MODEL.md §1.9, §2.2 "eps_x reset unit", §4 "Exploration and alpha")
 
 
 def epsilon(step: int, cfg: Learning, slots_per_step: int) -> float:
@@ -148,7 +146,7 @@ def epsilon(step: int, cfg: Learning, slots_per_step: int) -> float:
 
 
 def select_actions(q_values: ArrayLike, eps: float, rng: np.random.Generator) -> IntArray:
-    """Epsilon-greedy choice for K UAVs (SPEC §1.9, Alg. 1; §3 item 5).
+    """Epsilon-greedy choice for K UAVs (MODEL.md §1.9, Alg. 1; §3 item 5).
 
     q_values: (K, A) Q-values. For each UAV k a fresh u_k ~ U[0, 1) is drawn; if u_k < eps the action
     is uniform on {0..A-1}, else argmax_a Q[k, a] (lowest index on ties).
@@ -211,7 +209,7 @@ class Policy:
         return self.net(self._as_batch(obs))
 
     def decide(self, obs: ArrayLike, step: int, rng: np.random.Generator) -> Decision:
-        """Epsilon-greedy actions at path step `step` (SPEC §1.9 steps 1-2), with what they used."""
+        """Epsilon-greedy actions at path step `step` (MODEL.md §1.9 steps 1-2), with what they used."""
         eps = epsilon(step, self.cfg, self.slots_per_step)
         q = self.q_values(obs)
         return Decision(actions=select_actions(q, eps, rng), q_values=q, epsilon=eps)

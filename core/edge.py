@@ -1,4 +1,4 @@
-"""The UAV's edge queue: local processing, offloading, power and the queue update (SPEC §1.10).
+"""The UAV's edge queue: local processing, offloading, power and the queue update (MODEL.md §1.10).
 
 Pure numpy over the fleet axis K. Bits are counted as integers (int64) so that the accounting
 identity of the whole model holds exactly, not to a tolerance: each slot a UAV can process
@@ -13,8 +13,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.channel import offload_bits
-from uavmec.config import Compute, Radio
+from core.channel import offload_bits
+from core.config import Compute, Radio
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -44,7 +44,7 @@ class QueueStep(NamedTuple):
     offload_capacity_bits: IntArray
     """floor(D_tm,k)."""
     power_w: FloatArray
-    """P_k = kappa f^3 + p_tm, charged even when the queue runs dry (SPEC §1.10)."""
+    """P_k = kappa f^3 + p_tm, charged even when the queue runs dry (MODEL.md §1.10)."""
 
 
 def serve(queue_bits: IntArray, arrived_bits: IntArray, f_hz: FloatArray, p_w: FloatArray,

@@ -1,11 +1,11 @@
-"""UAV path kinematics: the 9 actions and the clipped waypoint update (SPEC §1.3)."""
+"""UAV path kinematics: the 9 actions and the clipped waypoint update (MODEL.md §1.3)."""
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
 
-from uavmec.config import Area
+from core.config import Area
 
 FloatArray = NDArray[np.float64]
 

@@ -1,6 +1,6 @@
 """The services' Zenoh shell: sessions, typed publish, bounded inboxes, liveliness, rejection counting.
 
-Zenoh callbacks only copy the payload into a bounded inbox (no decoding, no work: DESIGN.md §4.6);
+Zenoh callbacks only copy the payload into a bounded inbox (no decoding, no work: ARCHITECTURE.md §4.6);
 the service loop pulls from the inbox, decodes with the one codec and counts what it rejects by
 kind. Lock-step publishers use congestion control BLOCK, so nothing is dropped under load.
 """
@@ -55,7 +55,7 @@ class Endpoints:
             "mode": self.mode,
             "listen": {"endpoints": list(self.listen)},
             "connect": {"endpoints": list(self.connect)},
-            # Loopback meshes: no multicast, no 0.5 s scouting delay (DESIGN.md §5). Gossip stays on,
+            # Loopback meshes: no multicast, no 0.5 s scouting delay (ARCHITECTURE.md §5). Gossip stays on,
             # so peers that all connect to one peer find each other and link directly.
             "scouting": {"multicast": {"enabled": False}, "delay": 0},
         }

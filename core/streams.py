@@ -1,4 +1,4 @@
-"""One independent random stream per component, derived from the run's seed (DESIGN.md §2).
+"""One independent random stream per component, derived from the run's seed (ARCHITECTURE.md §2).
 
 Each stream is `SeedSequence(seed, spawn_key=(component, *ids))`, so any process can build its own
 stream from the seed alone (agent k needs neither K nor the other agents), and adding a component

@@ -8,10 +8,10 @@ from dataclasses import dataclass, field
 
 import zenoh
 
+from core.config import ConfigError, Scenario, scenario_from_dict
 from protocol.codec import ProtocolError, decode, encode
 from protocol.messages import Health, RunMeta
-from uavmec.bus import Bus, Endpoints
-from uavmec.config import ConfigError, Scenario, scenario_from_dict
+from runtime.bus import Bus, Endpoints
 
 log = logging.getLogger("uavmec.service")
 

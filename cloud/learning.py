@@ -1,0 +1,50 @@
+"""The learning half of a path step, shared by the engine and the cloud service (MODEL.md §1.9 steps 6-8).
+
+`make_learner` seeds the central learner from the run's streams; `learn_step` pushes a step's K
+transitions and takes one gradient step, in the same order in both run modes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cloud.learner import Learner
+from core.config import Scenario
+from core.streams import Stream, rng, torch_seed
+
+FloatArray = NDArray[np.float64]
+
+
+def make_learner(scn: Scenario, load_model: Path | None) -> Learner:
+    """The central learner, seeded from the run's streams; resumed from a checkpoint if given."""
+    learner = Learner(scn.learning, init_seed=torch_seed(scn.seed, Stream.LEARNER_INIT),
+                      rng=rng(scn.seed, Stream.LEARNER_SAMPLING))
+    if load_model is not None:
+        learner.load(load_model)
+    return learner
+
+
+class Transition(NamedTuple):
+    """A path step's experience waiting for its next observation o(t_p + 1)."""
+
+    obs: NDArray[np.float32]
+    obs_ids: NDArray[np.int64] | None
+    """replay frame ids of `obs` when it is already stored (as the previous transition's o')."""
+    actions: NDArray[np.int64]
+    rewards: FloatArray
+    """bits collected over the step / reward_scale_bits (MODEL.md §1.8)."""
+
+
+def learn_step(learner: Learner, tr: Transition, next_obs: NDArray[np.float32],
+               path_steps: int) -> tuple[NDArray[np.int64], float | None]:
+    """MODEL.md §1.9 steps 6-8: push K transitions (o, j, rew, o'), one gradient step (alpha counts path
+    steps t_p >= 1). Returns the frame ids of o' (the next transition's o: frames are stored once)
+    and the loss (None during warm-up)."""
+    ids = learner.memory.push_transitions(None if tr.obs_ids is not None else tr.obs, tr.actions, tr.rewards,
+                                          next_obs, obs_ids=tr.obs_ids)
+    stats = learner.train_step(alpha_step=path_steps)
+    return ids, None if stats is None else stats.loss
