@@ -41,11 +41,12 @@ from core.edge import serve
 from core.kinematics import HOVER, waypoints
 from core.lyapunov import optimal_frequency
 from core.qnet import RAW_FORMAT, ActingNet, Policy, param_shapes
+from core.reward import path_step_reward
 from core.streams import Stream, rng
 from core.terrain import TerrainMap, altitude_at, make_terrain
 from protocol import mavlink as pm
 from protocol.codec import ProtocolError, decode, decode_weights
-from protocol.keys import agent_service
+from protocol.keys import Topic, agent_service
 from protocol.messages import (
     AgentAction,
     AgentTelemetry,
@@ -54,13 +55,12 @@ from protocol.messages import (
     Experience,
     PolicyReady,
     QueueHandover,
-    RunDone,
     RunMeta,
     SensorSquare,
     pack_array,
 )
 from runtime.bus import Bus
-from runtime.mailbox import Mailbox, Route
+from runtime.mailbox import Mailbox
 from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
 
 log = logging.getLogger("uavmec.agent")
@@ -114,11 +114,11 @@ class Agent:
             raise ValueError(f"agent id {k} is outside this run's UAVs 0..{scn.fleet.count - 1}")
         self.k, self.scn, self.meta, self.opts, self.bus = k, scn, meta, opts, bus
         self.keys = bus.keys
-        self.mail = Mailbox(bus, {"uav/*/square": Route(SensorSquare, "step"),
-                                  "uav/*/collect": Route(Collection, "slot"),
-                                  "cloud/alloc": Route(Allocation, "slot"),
-                                  "cloud/policy": Route(PolicyReady, "step"),
-                                  "twin/done": Route(RunDone, None)}, scn.fleet.count)
+        self.mail = Mailbox(bus, {Topic.SQUARE: "step",
+                                  Topic.COLLECT: "slot",
+                                  Topic.ALLOC: "slot",
+                                  Topic.POLICY: "step",
+                                  Topic.DONE: None}, scn.fleet.count)
         self.streams = [agent_streams(scn.seed, k)]
         self.policy: PolicyName = meta.policy
         self.net = None
@@ -187,18 +187,18 @@ class Agent:
 
     def on_message(self, topic: str, msg: Any) -> None:
         """Runs as messages are filed: count the step's collected bits, send an experience early."""
-        if topic == "uav/*/collect" and msg.uav_id == self.k:
+        if topic == Topic.COLLECT and msg.uav_id == self.k:
             step = msg.slot // self.scn.fleet.slots_per_step
             self.step_bits[step] = self.step_bits.get(step, 0) + msg.collected_bits
             self.step_seen[step] = self.step_seen.get(step, 0) + 1
-        if topic in ("uav/*/collect", "uav/*/square"):
+        if topic in (Topic.COLLECT, Topic.SQUARE):
             self.try_experience()
 
     def sensed(self, step: int) -> Sensed | None:
         """The observation of step `step`, from its square (computed once)."""
         if self.cache is not None and self.cache.step == step:
             return self.cache
-        sq: SensorSquare | None = self.mail.get("uav/*/square", step, self.k)
+        sq: SensorSquare | None = self.mail.get(Topic.SQUARE, step, self.k)
         if sq is None:
             return None
         uav_xy = np.column_stack([sq.uav_x_m, sq.uav_y_m])
@@ -219,7 +219,7 @@ class Agent:
         nxt = self.sensed(p.step + 1)
         if nxt is None or nxt.obs is None:
             return
-        reward = self.step_bits.get(p.step, 0) / self.scn.learning.reward_scale_bits
+        reward = float(path_step_reward(self.step_bits.get(p.step, 0), self.scn.learning))
         self.bus.publish(self.keys.uav(self.k, "experience"), Experience(
             step=p.step, uav_id=self.k, action=p.action, reward=reward, grid=self.scn.learning.grid,
             obs=pack_array(p.obs, "<f4"), next_obs=pack_array(nxt.obs[0], "<f4")))
@@ -232,10 +232,10 @@ class Agent:
         first = step * self.scn.fleet.slots_per_step
 
         def observed() -> bool:  # the square, or (real time) the step's slots already under way without it
-            return self.sensed(step) is not None or self.mail.get("uav/*/collect", first, self.k) is not None
+            return self.sensed(step) is not None or self.mail.get(Topic.COLLECT, first, self.k) is not None
 
         if not self.wait_for(observed, f"square of step {step}", self._twin_timeout()):
-            return "twin/done" not in self.mail.latest  # the twin ended the run: stop; else go on waiting
+            return Topic.DONE not in self.mail.latest  # the twin ended the run: stop; else go on waiting
         if self.sensed(step) is None:  # its square went out before we listened (a restart): hover this step
             log.warning("agent %d: no square of step %d, hovering through it", self.k, step)
             self.action, self.pending = HOVER, None
@@ -263,8 +263,8 @@ class Agent:
                 log.debug("agent %d: experience of step %d still pending at step %d", self.k, self.pending.step, step)
             self.pending = Pending(step, choice.observation[0], self.action)
             self.try_experience()  # its reward and o' may be in already (the twin runs ahead)
-        self.mail.done_with("uav/*/square", step)
-        self.mail.done_with("cloud/policy", step)
+        self.mail.done_with(Topic.SQUARE, step)
+        self.mail.done_with(Topic.POLICY, step)
         self.step_bits.pop(step - 1, None)
         self.step_seen.pop(step - 1, None)
         return True
@@ -279,9 +279,9 @@ class Agent:
             return
         if self.cloud_live():
             wait = self._timeout() if self.attached else min(REJOIN_WAIT_S, self._timeout())
-            self.wait_for(lambda: self.mail.get("cloud/policy", step) is not None or not self.cloud_live(),
+            self.wait_for(lambda: self.mail.get(Topic.POLICY, step) is not None or not self.cloud_live(),
                           f"policy of step {step}", wait)
-        ready: PolicyReady | None = self.mail.get("cloud/policy", step)
+        ready: PolicyReady | None = self.mail.get(Topic.POLICY, step)
         if self.attached != (ready is not None):
             log.warning("agent %d: %s at path step %d", self.k,
                         "the cloud serves again" if ready is not None else "no cloud: safe allocation", step)
@@ -320,16 +320,16 @@ class Agent:
 
     # -- one slot --------------------------------------------------------------------------------
     def serve_slot(self, slot: int) -> None:
-        if not self.wait_for(lambda: self.mail.get("uav/*/collect", slot, self.k) is not None,
+        if not self.wait_for(lambda: self.mail.get(Topic.COLLECT, slot, self.k) is not None,
                              f"collection of slot {slot}", self._twin_timeout()):
             return
-        col: Collection = self.mail.take("uav/*/collect", slot, self.k)
+        col: Collection = self.mail.take(Topic.COLLECT, slot, self.k)
         if self.opts.realtime:
             budget = 0.8 * self.scn.slot_s / self.opts.speed
         else:
             budget = self._timeout() if self.attached else 0.0
-        self.mail.wait(lambda: self.mail.get("cloud/alloc", slot) is not None or not self.cloud_live(), budget)
-        alloc: Allocation | None = self.mail.get("cloud/alloc", slot)
+        self.mail.wait(lambda: self.mail.get(Topic.ALLOC, slot) is not None or not self.cloud_live(), budget)
+        alloc: Allocation | None = self.mail.get(Topic.ALLOC, slot)
         scn = self.scn
         if alloc is not None:
             self.last_alloc = alloc
@@ -349,8 +349,8 @@ class Agent:
             power_w=float(step.power_w[0]), f_hz=f, p_w=p, share=a, action=self.action,
             weights_version=max(self.weights_version, 0), alloc_source=source,  # type: ignore[arg-type]
             rejected=dict(self.bus.rejected)))
-        self.mail.done_with("uav/*/collect", slot)
-        self.mail.done_with("cloud/alloc", slot)
+        self.mail.done_with(Topic.COLLECT, slot)
+        self.mail.done_with(Topic.ALLOC, slot)
 
     def _twin_timeout(self) -> float:
         """The twin's squares and collections always come (it is the clock, and never skips one): an
@@ -383,10 +383,10 @@ class Agent:
         step = -(-slot // sps)
         if slot > 0:
             log.warning("agent %d joins its run under way at slot %d with %d bits", self.k, slot, self.queue[0])
-            self.mail.done_with("uav/*/square", step - 1)
-            self.mail.done_with("uav/*/collect", slot - 1)
-            self.mail.done_with("cloud/alloc", slot - 1)
-            self.mail.done_with("cloud/policy", step - 1)
+            self.mail.done_with(Topic.SQUARE, step - 1)
+            self.mail.done_with(Topic.COLLECT, slot - 1)
+            self.mail.done_with(Topic.ALLOC, slot - 1)
+            self.mail.done_with(Topic.POLICY, step - 1)
         while slot < min(step * sps, self.meta.slots):  # the rest of a step under way: hover
             self.serve_slot(slot)
             slot += 1

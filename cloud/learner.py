@@ -11,7 +11,7 @@ Per path step the caller (engine or cloud service) does Alg. 1 steps 6-8:
 where `prev_next_ids` is what the previous call returned (the o'_k of step t_p - 1 is o_k of step
 t_p), so each observation frame is stored once.
 
-The counter inside alpha. MODEL.md §1.9 writes `n` (gradient steps since the start); MODEL.md §2.2 settles on
+The counter inside alpha: the paper's (15) writes t_p, and MODEL.md §1.9 and §2.2 use
 the path-step counter t_p >= 1 since the run began, never reset (the paper writes t_p and the
 authors' simulator uses path steps). `train_step(alpha_step=...)` takes that counter explicitly; if
 omitted it falls back to the gradient-step counter n. With one gradient step per path step and a

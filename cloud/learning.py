@@ -48,3 +48,23 @@ def learn_step(learner: Learner, tr: Transition, next_obs: NDArray[np.float32],
                                           next_obs, obs_ids=tr.obs_ids)
     stats = learner.train_step(alpha_step=path_steps)
     return ids, None if stats is None else stats.loss
+
+
+class FrameChain:
+    """Steps 6-8 for consecutive path steps, storing each observation frame once: a step's o is
+    normally the previous step's o', whose frames the replay already holds. The engine and the cloud
+    both learn through it, so both store (and later sample) the same frames."""
+
+    def __init__(self) -> None:
+        self.next_obs: NDArray[np.float32] | None = None
+        self.next_ids: NDArray[np.int64] | None = None
+
+    def learn(self, learner: Learner, tr: Transition, next_obs: NDArray[np.float32], path_steps: int) -> float | None:
+        """`learn_step` on `tr` (its obs_ids filled in when its o is the previous o'); returns the loss."""
+        prev = self.next_obs
+        same = (prev is not None and self.next_ids is not None and prev.shape == tr.obs.shape
+                and (prev is tr.obs or np.array_equal(prev, tr.obs)))
+        self.next_ids, loss = learn_step(learner, tr._replace(obs_ids=self.next_ids if same else None), next_obs,
+                                         path_steps)
+        self.next_obs = next_obs
+        return loss

@@ -27,16 +27,16 @@ import numpy as np
 import zenoh
 
 from cloud.learner import CheckpointError, Learner, write_checkpoint
-from cloud.learning import Transition, learn_step, make_learner
+from cloud.learning import FrameChain, Transition, make_learner
 from cloud.network import weights_payload
 from core.allocate import allocate_live, allocator_for
 from core.config import Scenario
 from core.qnet import RAW_FORMAT
 from protocol.codec import encode_weights
-from protocol.keys import CLOCK, agent_service
-from protocol.messages import AgentTelemetry, Allocation, Experience, PolicyReady, RunDone, RunMeta, WorldSlot
+from protocol.keys import CLOCK, Topic, agent_service
+from protocol.messages import Allocation, Experience, PolicyReady, RunMeta
 from runtime.bus import Bus
-from runtime.mailbox import Mailbox, Route
+from runtime.mailbox import Mailbox
 from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
 
 log = logging.getLogger("uavmec.cloud")
@@ -71,16 +71,15 @@ class Cloud:
             raise ValueError(f"checkpoint_every and weights_every must be >= 1: {cloud_opts}")
         self.k = scn.fleet.count
         self.keys = bus.keys
-        self.mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "twin/done": Route(RunDone, None),
-                                  "uav/*/telemetry": Route(AgentTelemetry, "slot"),
-                                  "uav/*/experience": Route(Experience, "step")}, self.k)
+        self.mail = Mailbox(bus, {Topic.WORLD_SLOT: "slot", Topic.DONE: None,
+                                  Topic.TELEMETRY: "slot",
+                                  Topic.EXPERIENCE: "step"}, self.k)
         self.alloc = allocator_for(scn, meta.alloc)
         self.dqn = meta.policy == "dqn"
         self.learning = self.dqn and meta.learn
         self.learner: Learner | None = make_learner(scn, cloud_opts.load_model) if self.dqn else None
         self.queue = np.zeros(self.k)
-        self.obs_ids: np.ndarray | None = None
-        self.prev_next_obs: np.ndarray | None = None
+        self.frames = FrameChain()
         self.published_version = -1
         self.published_grad_steps = -1
         self.weights_blob = b""
@@ -94,7 +93,7 @@ class Cloud:
                        "alloc_s": 0.0}
 
     def _on_message(self, topic: str, msg: object) -> None:
-        if topic == "uav/*/experience":
+        if topic == Topic.EXPERIENCE:
             self.start_training()
 
     def live_ids(self) -> list[int]:
@@ -130,13 +129,9 @@ class Cloud:
         pairs = [m.arrays() for m in msgs]
         obs = np.stack([p[0] for p in pairs])
         nxt = np.stack([p[1] for p in pairs])
-        # Reuse stored frames when o is the previous step's o' (the engine stores each frame once).
-        same = (self.prev_next_obs is not None and self.obs_ids is not None
-                and self.prev_next_obs.shape == obs.shape and np.array_equal(self.prev_next_obs, obs))
-        tr = Transition(obs, self.obs_ids if same else None, np.array([m.action for m in msgs], dtype=np.int64),
-                        np.array([m.reward for m in msgs]))
-        self.obs_ids, loss = learn_step(self.learner, tr, nxt, step)
-        self.prev_next_obs = nxt
+        actions = np.array([m.action for m in msgs], dtype=np.int64)
+        tr = Transition(obs, None, actions, np.array([m.reward for m in msgs]))
+        loss = self.frames.learn(self.learner, tr, nxt, step)
         if loss is not None:
             self.losses.append(loss)
         self.timing["train_s"] += time.monotonic() - ta
@@ -154,7 +149,7 @@ class Cloud:
         if not self.learning:
             return False
         step = self.next_learn_step
-        topic = "uav/*/experience"
+        topic = Topic.EXPERIENCE
         live = self.live_ids()
         if partial:
             live = [i for i in live if self.mail.get(topic, step - 1, i) is not None]
@@ -176,7 +171,7 @@ class Cloud:
         """
         assert step == self.next_learn_step, (step, self.next_learn_step)
         ta = time.monotonic()
-        topic = "uav/*/experience"
+        topic = Topic.EXPERIENCE
         if self.opts.realtime:
             self.mail.drain()
         elif not self.mail.wait(self.start_training, self.opts.answer_timeout_s):
@@ -202,18 +197,16 @@ class Cloud:
     # -- allocation ------------------------------------------------------------------------------
     def allocate(self, slot: int) -> None:
         ta = time.monotonic()
-        if not self.opts.realtime:
-            self.mail.wait(lambda: self.mail.get("twin/slot", slot) is not None, self.opts.answer_timeout_s)
-        else:
-            self.mail.wait(lambda: self.mail.get("twin/slot", slot) is not None, 10 * self.scn.slot_s / self.opts.speed)
-        world = self.mail.get("twin/slot", slot)
+        budget = self.opts.answer_timeout_s if not self.opts.realtime else 10 * self.scn.slot_s / self.opts.speed
+        self.mail.wait(lambda: self.mail.get(Topic.WORLD_SLOT, slot) is not None, budget)
+        world = self.mail.get(Topic.WORLD_SLOT, slot)
         if world is None:
             log.warning("cloud: no clock for slot %d", slot)
             return
         if slot > 0:
-            for i in self._barrier("uav/*/telemetry", slot - 1):
-                self.queue[i] = self.mail.get("uav/*/telemetry", slot - 1, i).queue_bits
-            self.mail.done_with("uav/*/telemetry", slot - 1)
+            for i in self._barrier(Topic.TELEMETRY, slot - 1):
+                self.queue[i] = self.mail.get(Topic.TELEMETRY, slot - 1, i).queue_bits
+            self.mail.done_with(Topic.TELEMETRY, slot - 1)
         live = np.array(world.live, dtype=bool)
         tb = time.monotonic()
         self.timing["alloc_wait_s"] += tb - ta
@@ -223,7 +216,7 @@ class Cloud:
             slot=slot, scheme=self.meta.alloc, f_hz=[float(v) for v in a.f_hz],
             p_w=[float(v) for v in a.p_w], share=[float(v) for v in a.share],
             live=[bool(v) for v in live], objective=float(a.objective)))
-        self.mail.done_with("twin/slot", slot)
+        self.mail.done_with(Topic.WORLD_SLOT, slot)
         self.timing["alloc_s"] += time.monotonic() - tb
 
     # -- crash checkpoints ------------------------------------------------------------------------
@@ -278,18 +271,18 @@ class Cloud:
         """Join the run under way: wait for the twin's clock; returns the path step to start at (the
         next one: the agents serve the step under way by the safe rule)."""
         sps = self.scn.fleet.slots_per_step
-        if not self.mail.wait(lambda: bool(self.mail.box["twin/slot"]) or "twin/done" in self.mail.latest,
+        if not self.mail.wait(lambda: bool(self.mail.box[Topic.WORLD_SLOT]) or Topic.DONE in self.mail.latest,
                               self.opts.join_timeout_s):
             raise ServiceError(f"run {self.meta.run_id!r}: its clock runs but no slot came within "
                                f"{self.opts.join_timeout_s:.0f} s")
-        if "twin/done" in self.mail.latest:
+        if Topic.DONE in self.mail.latest:
             log.warning("cloud: run %s ended before this cloud could rejoin it", self.meta.run_id)
             self.next_learn_step = -(-self.meta.slots // sps) + 1  # nothing left to learn
             return self.next_learn_step
-        step = min(s for s, _ in self.mail.box["twin/slot"]) // sps + 1
-        self.mail.done_with("twin/slot", step * sps - 1)
-        self.mail.done_with("uav/*/telemetry", step * sps - 2)
-        self.mail.done_with("uav/*/experience", step - 2)
+        step = min(s for s, _ in self.mail.box[Topic.WORLD_SLOT]) // sps + 1
+        self.mail.done_with(Topic.WORLD_SLOT, step * sps - 1)
+        self.mail.done_with(Topic.TELEMETRY, step * sps - 2)
+        self.mail.done_with(Topic.EXPERIENCE, step - 2)
         self.next_learn_step = step
         self.counters["resumed_at_step"] = step
         log.warning("cloud: rejoins run %s at path step %d (slot %d), %.1f s after opening its session",

@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.config import Scenario
+from core.edge import QueueStep, serve
 from core.lyapunov import ALLOCATORS, SlotAllocation
 
 FloatArray = NDArray[np.float64]
@@ -44,3 +45,11 @@ def allocate_live(alloc: Allocate, queue_bits: FloatArray,
     sub = alloc(queue_bits[idx], gain[idx])
     f[idx], p[idx], a[idx] = sub.f_hz, sub.p_w, sub.share
     return SlotAllocation(f, p, a, sub.objective, sub.rounds, sub.mu)
+
+
+def allocate_and_serve(alloc: Allocate, queue_bits: NDArray[np.int64], collected_bits: NDArray[np.int64],
+                       gain: FloatArray, scn: Scenario) -> tuple[SlotAllocation, QueueStep]:
+    """One system slot at the edge: the allocation for queues Q(t) and gains Gamma(t), then the queues
+    served by it with the slot's collections (MODEL.md §1.10-1.11)."""
+    a = alloc(queue_bits.astype(np.float64), gain)
+    return a, serve(queue_bits, collected_bits, a.f_hz, a.p_w, a.share, gain, scn.compute, scn.radio, scn.slot_s)

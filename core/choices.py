@@ -7,6 +7,8 @@ from typing import Literal, get_args
 PolicyName = Literal["dqn", "random", "greedy", "hover"]
 """Path policies: the paper's DQN, and the random, greedy-coverage and hover baselines."""
 POLICIES: tuple[PolicyName, ...] = get_args(PolicyName)
+LEARNED_POLICIES: frozenset[PolicyName] = frozenset({"dqn"})
+"""Policies with a network the cloud trains (weights, replay, experiences)."""
 
 AllocatorName = Literal["lyapunov", "even", "edge", "offload", "maxload"]
 """Per-slot allocation schemes: the Lyapunov rule (P2-B) and the paper's baselines (core.lyapunov.ALLOCATORS)."""

@@ -157,7 +157,7 @@ class Learning(_Section):
     eps_decay: float = _f(0.92, "multiplier per path step", lo=0, hi=1)
     eps_reset_slots: int = _f(300, "reset exploration to eps_start every this many system slots", lo=1)
     alpha_max: float = _f(0.9, "cap on the adaptive rate alpha", lo=0, lo_open=True, hi=1)
-    alpha_balance: bool = _f(True, "alpha = 1/(rho_j sqrt(n)); False: the paper's ablation 1/sqrt(n)")
+    alpha_balance: bool = _f(True, "alpha = 1/(rho_j sqrt(t_p)); False: the paper's ablation 1/sqrt(t_p)")
     replay_size: int = _f(100_000, "replay memory capacity E (samples)", lo=1)
     batch_size: int = _f(32, "minibatch size", lo=1)
     target_sync: int = _f(100, "G: gradient steps between target-network copies", lo=1)

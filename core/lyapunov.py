@@ -9,9 +9,9 @@ the bandwidth share a_k (dimensionless) that solve
 
 with D_l = tau f / c_cpu (`core.edge.process_bits`) and D_tm = a W tau log2(1 + Gamma p/(a N0 W))
 (`core.channel.offload_bits`). The objective is in bits^2 (queue bits times served bits; V is in
-bits^2/W). It splits (paper eq. subp1/subp2) into
+bits^2/W). It splits (paper eqs. (34) and (36)) into
 
-* P3-A, the f-part, separable, closed form (paper eq. fopt), `optimal_frequency`;
+* P3-A, the f-part, separable, closed form (paper eq. (35)), `optimal_frequency`;
 * P3-B, the (p, a)-part, jointly convex (D_tm is a perspective), solved by the paper's alternation:
   P3-C (p for fixed a, closed form, `optimal_power`) and P3-D (a for fixed p, dual decomposition,
   `optimal_share`), MODEL.md §1.11.
@@ -475,7 +475,7 @@ def _solve_p3b(pr: _P3B, control: Lyapunov) -> tuple[FloatArray, FloatArray, flo
 
 def optimal_frequency(queue_bits: ArrayLike, V: float = 6e9, *, weights: ArrayLike | None = None,
                       compute: Compute = DEFAULT_COMPUTE, slot_s: float = 0.5) -> FloatArray:
-    """P3-A (paper eq. fopt): f_k* = min(f_max, sqrt(tau Q_k / (3 c_cpu w_k kappa V))), Hz, shape (K,).
+    """P3-A (paper eq. (35)): f_k* = min(f_max, sqrt(tau Q_k / (3 c_cpu w_k kappa V))), Hz, shape (K,).
 
     The minimiser over [0, f_max] of -(tau Q_k/c_cpu) f + V w_k kappa f^3 (MODEL.md §1.11; sign as in
     MODEL.md §3 item 3). Where V w_k kappa = 0 it is f_max if Q_k > 0, else 0.
@@ -584,7 +584,7 @@ def allocate(
     compute: Compute = DEFAULT_COMPUTE, radio: Radio = DEFAULT_RADIO, slot_s: float = 0.5,
     control: Lyapunov = DEFAULT_CONTROL,
 ) -> SlotAllocation:
-    """The proposed scheme: the optimum of P2-B for one slot (MODEL.md §1.11; paper Sec. IV-B).
+    """The proposed scheme: the optimum of P2-B for one slot (MODEL.md §1.11; paper Sec. IV-C).
 
     queue_bits: Q_k(t), bits, shape (K,); gain: Gamma_k(t) = gam_k g0 (d0/d_k)^n_pl, linear, shape
     (K,); V: bits^2/W; weights: w_k, shape (K,), default 1/K; slot_s: tau, s. f from P3-A (closed

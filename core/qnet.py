@@ -129,7 +129,7 @@ def epsilon(step: int, cfg: Learning, slots_per_step: int) -> float:
     eps_x(0) = eps_start, eps_x(t_p + 1) = eps_decay * eps_x(t_p), reset to eps_start at the first
     path step that starts at or after each multiple of `eps_reset_slots` system slots. With the
     defaults (300 slots, 5 slots per step) the reset comes every 60 path steps:
-    eps_x(t_p) = 0.97 * 0.92 ** (t_p mod 60), so 0.035 after 40 steps and 0.0065 after 59.
+    eps_x(t_p) = 0.97 * 0.92 ** (t_p mod 60), so 0.035 after 40 steps and 0.0071 after 59.
 
     Pure function of the counter: a restarted process recomputes the same value.
     """

@@ -37,9 +37,9 @@ def _edge_loss_slope(theta: float, a_env: float, b_env: float, eta0: float, eta1
 
 
 def optimal_elevation_rad(environment: str, iterations: int = 200) -> float:
-    """theta_b* = argmin F(theta) on (0, 90 deg): a grid bracket, then bisection on F' (paper eq. (opt_h)).
+    """theta_b* = argmin F(theta) on (0, 90 deg): a grid bracket, then bisection on F' (paper eq. (4)).
 
-    Path-loss factors are averaged linearly (paper eq. (pl3), MODEL.md §3 item 7).
+    Path-loss factors are averaged linearly (paper eq. (3), MODEL.md §3 item 7).
     """
     a_env, b_env, eta0_db, eta1_db = ENVIRONMENTS[environment]
     eta0, eta1 = 10.0 ** (eta0_db / 10.0), 10.0 ** (eta1_db / 10.0)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Literal
 
 ROOT = "uavmec"
@@ -33,6 +34,36 @@ _SERVICE = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _UAV_INDEX = re.compile(r"0|[1-9][0-9]{0,2}")
 """A UAV index as `uav()` writes it: ASCII decimal, no sign, no leading zeros."""
 MAX_UAVS = 250
+
+
+class Topic(StrEnum):
+    """A run's topics, relative to its root, with UAV ids as '*' (what `Keys.topic_of` returns).
+
+    The one list of topic names: services route and record by these; protocol.messages.TOPIC_MESSAGES
+    says which message each carries.
+    """
+
+    META = "meta"
+    WORLD_SLOT = "twin/slot"
+    URGENCY_MAP = "twin/map"
+    DONE = "twin/done"
+    COLLECT = "uav/*/collect"
+    SQUARE = "uav/*/square"
+    POSE = "uav/*/pose"
+    ACTION = "uav/*/action"
+    TELEMETRY = "uav/*/telemetry"
+    EXPERIENCE = "uav/*/experience"
+    HANDOVER = "uav/*/handover"
+    ALLOC = "cloud/alloc"
+    POLICY = "cloud/policy"
+    WEIGHTS = "cloud/weights"
+
+    @property
+    def uav_part(self) -> str:
+        """The last part of a per-UAV topic ('collect' of 'uav/*/collect')."""
+        if not self.startswith("uav/*/"):
+            raise ValueError(f"{self.value} is not a per-UAV topic")
+        return self.value.removeprefix("uav/*/")
 
 
 def check_run_id(run_id: str) -> str:
@@ -63,40 +94,41 @@ class Keys:
 
     @property
     def meta(self) -> str:
-        return f"{self.root}/meta"
+        return f"{self.root}/{Topic.META.value}"
 
     @property
     def world_slot(self) -> str:
-        return f"{self.root}/twin/slot"
+        return f"{self.root}/{Topic.WORLD_SLOT.value}"
 
     @property
     def urgency_map(self) -> str:
-        return f"{self.root}/twin/map"
+        return f"{self.root}/{Topic.URGENCY_MAP.value}"
 
     @property
     def done(self) -> str:
-        return f"{self.root}/twin/done"
+        return f"{self.root}/{Topic.DONE.value}"
 
     @property
     def alloc(self) -> str:
-        return f"{self.root}/cloud/alloc"
+        return f"{self.root}/{Topic.ALLOC.value}"
 
     @property
     def policy(self) -> str:
-        return f"{self.root}/cloud/policy"
+        return f"{self.root}/{Topic.POLICY.value}"
 
     @property
     def weights(self) -> str:
-        return f"{self.root}/cloud/weights"
+        return f"{self.root}/{Topic.WEIGHTS.value}"
 
-    def uav(self, k: int | Literal["*"], topic: str) -> str:
-        """uav/<k>/<topic> for topic in UAV_TOPICS; '*' as k gives the wildcard over UAVs."""
-        if topic not in UAV_TOPICS:
+    def uav(self, k: int | Literal["*"], topic: Topic | str) -> str:
+        """uav/<k>/<topic> for a per-UAV Topic (or its last part, one of UAV_TOPICS); '*' as k: every UAV."""
+        name = topic.uav_part if isinstance(topic, Topic) else topic
+        if name not in UAV_TOPICS:
             raise ValueError(f"unknown UAV topic {topic!r}")
-        return f"{self.root}/uav/{_uav_part(k)}/{topic}"
+        return f"{self.root}/uav/{_uav_part(k)}/{name}"
 
     def health(self, service: str) -> str:
-        return f"{self.root}/health/{_service(service)}"
+        return f"{self.root}/{health_topic(service)}"
 
     @property
     def health_all(self) -> str:
@@ -133,11 +165,17 @@ class Keys:
         return "/".join(parts)
 
 
-UAV_TOPICS = ("collect", "square", "pose", "action", "telemetry", "experience", "handover")
+UAV_TOPICS: tuple[str, ...] = tuple(t.uav_part for t in Topic if t.startswith("uav/*/"))
+"""The per-UAV topics' last parts: collect, square, pose, action, telemetry, experience, handover."""
 
 
 CLOCK = "clock"
 """The twin's liveliness token while its slot clock runs: a cloud that finds it joins a run under way."""
+
+
+def health_topic(service: str) -> str:
+    """The topic of a service's Health counters: health/<service>."""
+    return f"health/{_service(service)}"
 
 
 def agent_service(k: int) -> str:

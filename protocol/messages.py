@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.choices import AllocatorName, PolicyName
-from protocol.keys import MAX_UAVS
+from protocol.keys import MAX_UAVS, Topic
 
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
@@ -349,7 +349,31 @@ class Health(Message, frozen=True, kw_only=True):
     counters: dict[str, NonNegInt] = {}
 
 
+BUS_DROPPED = "bus_dropped"
+"""Health counter every service reports: samples its bus dropped because its inbox was full."""
+
+
 JSON_MESSAGES: tuple[type[Message], ...] = (RunMeta, WorldSlot, RunDone, Collection, SensorSquare, UavPose, UrgencyMap,
                                             AgentAction, AgentTelemetry, Experience, Allocation, PolicyReady,
                                             WeightsHeader, Health, QueueHandover)
 """Every JSON message type (one schema file each)."""
+
+TOPIC_MESSAGES: dict[Topic, type[Message]] = {
+    Topic.META: RunMeta, Topic.WORLD_SLOT: WorldSlot, Topic.URGENCY_MAP: UrgencyMap, Topic.DONE: RunDone,
+    Topic.COLLECT: Collection, Topic.SQUARE: SensorSquare, Topic.POSE: UavPose, Topic.ACTION: AgentAction,
+    Topic.TELEMETRY: AgentTelemetry, Topic.EXPERIENCE: Experience, Topic.ALLOC: Allocation,
+    Topic.POLICY: PolicyReady, Topic.HANDOVER: QueueHandover,
+}
+"""The message every JSON topic of a run carries (the one topic -> message table). `health/<service>`
+carries Health; `cloud/weights` carries a binary blob (WeightsHeader + payload, `protocol.codec`)."""
+HEALTH_PREFIX = "health/"
+
+
+def message_of(topic: str) -> type[Message] | None:
+    """The message type a run topic (`Keys.topic_of`) carries; None for the weights and unknown topics."""
+    if topic.startswith(HEALTH_PREFIX):
+        return Health
+    try:
+        return TOPIC_MESSAGES.get(Topic(topic))
+    except ValueError:
+        return None

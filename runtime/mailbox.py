@@ -14,7 +14,8 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from protocol.codec import ProtocolError, decode_weights
-from protocol.messages import Message, WeightsHeader
+from protocol.keys import Topic
+from protocol.messages import Message, WeightsHeader, message_of
 from runtime.bus import Bus, Inbound
 
 
@@ -25,6 +26,18 @@ class Route(NamedTuple):
     by: str | None
 
 
+Routes = dict[str, str | None]
+"""The topics a service files (Topic members, or `health/<service>`), each with the message field that
+indexes it ('slot', 'step'; None: the latest only). Each topic's message type is the protocol's."""
+
+
+def _route(topic: str, by: str | None) -> Route:
+    cls = message_of(topic)
+    if cls is None:
+        raise ValueError(f"{topic!r} is not a JSON topic of a run")
+    return Route(cls, by)
+
+
 class Weights(NamedTuple):
     header: WeightsHeader
     payload: bytes | memoryview
@@ -33,9 +46,9 @@ class Weights(NamedTuple):
 class Mailbox:
     """Files messages of the routed topics; `wait` pumps the inbox until a condition holds."""
 
-    def __init__(self, bus: Bus, routes: dict[str, Route], uavs: int) -> None:
+    def __init__(self, bus: Bus, routes: Routes, uavs: int) -> None:
         self.bus = bus
-        self.routes = routes
+        self.routes: dict[str, Route] = {t: _route(t, by) for t, by in routes.items()}
         self.uavs = uavs
         self.box: dict[str, dict[tuple[int, int], Message]] = {t: {} for t in routes}
         # Entries taken out of the box but not yet done with: a repeat of one is a duplicate still
@@ -63,7 +76,7 @@ class Mailbox:
     def file(self, item: Inbound) -> None:
         keys = self.bus.keys
         topic = keys.topic_of(item.key)
-        if topic == "cloud/weights":
+        if topic == Topic.WEIGHTS:
             self._file_weights(item)
             return
         route = self.routes.get(topic)

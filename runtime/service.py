@@ -10,7 +10,7 @@ import zenoh
 
 from core.config import ConfigError, Scenario, scenario_from_dict
 from protocol.codec import ProtocolError, decode, encode
-from protocol.messages import Health, RunMeta
+from protocol.messages import BUS_DROPPED, Health, RunMeta
 from runtime.bus import Bus, Endpoints
 
 log = logging.getLogger("uavmec.service")
@@ -77,5 +77,7 @@ def scenario_of(meta: RunMeta) -> Scenario:
 
 
 def publish_health(bus: Bus, counters: dict[str, int]) -> None:
+    """The service's Health: inputs it refused by kind, its own counters and its bus's drops."""
     bus.publish(bus.keys.health(bus.service), Health(service=bus.service, uptime_s=bus.uptime_s(),
-                                                   rejected=dict(bus.rejected), counters=counters))
+                                                   rejected=dict(bus.rejected),
+                                                   counters={**counters, BUS_DROPPED: bus.dropped}))

@@ -26,13 +26,12 @@ import zenoh
 
 from core import __version__
 from core.channel import cloud_distance_m
-from core.choices import PolicyName, needs_square
+from core.choices import AllocatorName, PolicyName, needs_square
 from core.config import Scenario, dumps_toml, scenario_to_dict
 from core.kinematics import HOVER, waypoints
 from protocol.codec import encode
-from protocol.keys import CLOCK, agent_service
+from protocol.keys import CLOCK, Topic, agent_service
 from protocol.messages import (
-    AgentAction,
     AgentTelemetry,
     Collection,
     QueueHandover,
@@ -44,7 +43,7 @@ from protocol.messages import (
     pack_array,
 )
 from runtime.bus import Bus
-from runtime.mailbox import Mailbox, Route
+from runtime.mailbox import Mailbox, Routes
 from runtime.service import ServiceError, ServiceOptions, publish_health, serve_meta
 from twin import world as w
 from twin.ledger import QueueLedger
@@ -60,13 +59,13 @@ class RunSpec:
 
     slots: int
     policy: PolicyName = "dqn"
-    alloc: str = "lyapunov"
+    alloc: AllocatorName = "lyapunov"
     learn: bool = True
 
 
 def run_meta(scn: Scenario, spec: RunSpec, opts: ServiceOptions) -> RunMeta:
     return RunMeta(run_id=opts.run_id, uavmec_version=__version__, seed=scn.seed, uavs=scn.fleet.count,
-                   slots=spec.slots, policy=spec.policy, alloc=spec.alloc,  # type: ignore[arg-type]
+                   slots=spec.slots, policy=spec.policy, alloc=spec.alloc,
                    mode="realtime" if opts.realtime else "lockstep", speed=opts.speed, learn=spec.learn,
                    scenario_toml=dumps_toml(scenario_to_dict(scn)), started_unix_ns=time.time_ns())
 
@@ -80,7 +79,7 @@ class Twin:
         self.k = scn.fleet.count
         self.keys = bus.keys
         # telemetry: queues for the ledger, power and queue for the flight controllers' telemetry
-        routes = {"uav/*/action": Route(AgentAction, "step"), "uav/*/telemetry": Route(AgentTelemetry, None)}
+        routes: Routes = {Topic.ACTION: "step", Topic.TELEMETRY: None}
         self.mail = Mailbox(bus, routes, self.k)
         self.mail.on_message = self._on_message
         self.ledger = QueueLedger(self.k)
@@ -101,7 +100,7 @@ class Twin:
                      f", ground station {mavlink.gcs}" if mavlink.gcs else "", ", signed" if self.mav.signed else "")
 
     def _on_message(self, topic: str, msg: object) -> None:
-        if topic == "uav/*/telemetry" and isinstance(msg, AgentTelemetry):
+        if topic == Topic.TELEMETRY and isinstance(msg, AgentTelemetry):
             # Latest-only in the mailbox: the ledger tells a repeated, old or not-yet-run slot.
             with self.ledger_lock:
                 refused = self.ledger.reported(msg.uav_id, msg.slot, msg.queue_bits)
@@ -201,13 +200,13 @@ class Twin:
         if self.opts.realtime:
             self.sleep_until(first_slot_deadline)
         else:
-            self._wait_answers("uav/*/action", step)
+            self._wait_answers(Topic.ACTION, step)
         actions = np.full(self.k, HOVER, dtype=np.int64)
         for i in range(self.k):
-            msg = self.mail.get("uav/*/action", step, i)
+            msg = self.mail.get(Topic.ACTION, step, i)
             if msg is not None:
                 actions[i] = msg.action
-        self.mail.done_with("uav/*/action", step)
+        self.mail.done_with(Topic.ACTION, step)
         return actions
 
     def _wait_answers(self, topic: str, index: int) -> None:

@@ -20,16 +20,17 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from agents.pilot import agent_streams, decide, observation_of
-from cloud.learning import Transition, learn_step, make_learner
+from cloud.learning import FrameChain, Transition, make_learner
 from cloud.network import acting_params
-from core.allocate import Allocate, allocator_for
+from core.allocate import Allocate, allocate_and_serve, allocator_for
 from core.books import Books
-from core.choices import POLICIES, PolicyName, needs_square
+from core.choices import POLICIES, AllocatorName, PolicyName, needs_square
 from core.config import Scenario
-from core.edge import QueueStep, serve
+from core.edge import QueueStep
 from core.kinematics import waypoints
 from core.lyapunov import ALLOCATORS, SlotAllocation
 from core.qnet import ActingNet, Policy
+from core.reward import path_step_reward
 from twin import world as w
 from uavmec.runlog import RunLog
 
@@ -43,7 +44,7 @@ class RunOptions:
     slots: int = 10_000
     """system slots to run (the paper's runs: 10000, or 3000 for Fig. 5)."""
     policy: PolicyName = "dqn"
-    alloc: str = "lyapunov"
+    alloc: AllocatorName = "lyapunov"
     """a key of core.lyapunov.ALLOCATORS."""
     learn: bool = True
     """dqn only: train online (False evaluates the loaded network greedily, without exploration)."""
@@ -102,9 +103,7 @@ def fly_step(scn: Scenario, static: w.WorldStatic, state: w.WorldState, streams:
     for t in range(first_slot, first_slot + n):
         out = w.run_slot(static, state, streams)
         state = out.state
-        a = alloc(queue.astype(np.float64), out.gain)
-        served = serve(queue, out.collected_bits, a.f_hz, a.p_w, a.share, out.gain, scn.compute, scn.radio,
-                       scn.slot_s)
+        a, served = allocate_and_serve(alloc, queue, out.collected_bits, out.gain, scn)
         queue = served.queue_bits
         processed += int(served.processed_bits.sum())
         offloaded += int(served.offloaded_bits.sum())
@@ -133,14 +132,14 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
     processed = offloaded = 0
     losses: list[float] = []
     pending: Transition | None = None
-    obs_ids: NDArray[np.int64] | None = None
+    frames = FrameChain()
     bar = tqdm(total=opts.slots, disable=not opts.progress, unit="slot", desc=f"sim {opts.policy}")
     slot = step = 0
     while slot < opts.slots:
         square = w.square_sums(static, state, state.uav_xy) if needs_square(opts.policy) else None
         obs = observation_of(square, state.uav_xy, ids, scn) if dqn and square is not None else None
         if pending is not None and learner is not None and obs is not None:
-            obs_ids, loss = learn_step(learner, pending, obs, step)  # steps 6-8 for the previous path step
+            loss = frames.learn(learner, pending, obs, step)  # steps 6-8 for the previous path step
             losses += [] if loss is None else [loss]
         choice = decide(opts.policy, step, square, obs, state.uav_xy, ids, scn, agents, net,
                         explore_on=opts.learn)
@@ -158,14 +157,14 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
         slot += n
         bar.update(n)
         if learning and choice.observation is not None:
-            pending = Transition(choice.observation, obs_ids, choice.actions,
-                                 collected / scn.learning.reward_scale_bits)
+            pending = Transition(choice.observation, None, choice.actions,
+                                 path_step_reward(collected, scn.learning))
         step += 1
         if opts.progress and step % 20 == 0:
             bar.set_postfix(urgency=f"{log.urgency[slot - 1]:.1f}", queue=f"{log.queue_bits[slot - 1].mean():.3g}")
     if pending is not None and learner is not None:  # the last step's transition, as Alg. 1 would
         last = observation_of(w.square_sums(static, state, state.uav_xy), state.uav_xy, ids, scn)
-        _, loss = learn_step(learner, pending, last, step)
+        loss = frames.learn(learner, pending, last, step)
         losses += [] if loss is None else [loss]
     bar.close()
     state = w.flush(static, state, streams)

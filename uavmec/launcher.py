@@ -27,12 +27,12 @@ from typing import IO, Any
 from tqdm import tqdm
 
 from core.config import Scenario, save_scenario
-from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
+from protocol.keys import Topic, health_topic
 from runtime.bus import Bus, Endpoints, free_port
-from runtime.mailbox import Mailbox, Route
+from runtime.mailbox import Mailbox
 from uavmec.engine import RunOptions
 from uavmec.monitor import RunAssembler
-from uavmec.runlog import summarize, write_outputs
+from uavmec.runlog import distributed_identity, summarize, write_outputs
 from uavmec.secure import OBSERVER, Profile, service_users, write_profile
 
 log = logging.getLogger("uavmec.up")
@@ -248,15 +248,15 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     children: list[Child] = [_start(name, cmd, argv, out, env) for name, argv in first.items()]
     restarts: collections.Counter[str] = collections.Counter()
     with _stopping_on_error(children), Bus(keys, mine, "launcher") as bus:
-        mail = Mailbox(bus, {"twin/slot": Route(WorldSlot, "slot"), "uav/*/telemetry": Route(AgentTelemetry, "slot"),
-                             "twin/done": Route(RunDone, None), "twin/map": Route(UrgencyMap, None),
-                             **{f"health/{s}": Route(Health, None) for s in users}}, k)
+        mail = Mailbox(bus, {Topic.WORLD_SLOT: "slot", Topic.TELEMETRY: "slot",
+                             Topic.DONE: None, Topic.URGENCY_MAP: None,
+                             **{health_topic(s): None for s in users}}, k)
         asm = RunAssembler(opts.run.slots, k)
         bar = tqdm(total=opts.run.slots, disable=not opts.run.progress, unit="slot", desc=f"up {opts.run.policy}")
 
         def on_message(topic: str, msg: Any) -> None:
             asm.on_message(topic, msg)
-            if topic == "twin/slot":
+            if topic == Topic.WORLD_SLOT:
                 bar.update(max(0, msg.slot + 1 - bar.n))
             mail.box[topic].clear()  # the assembler keeps what it needs
 
@@ -284,10 +284,8 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             stop_children(children)
     wall = time.perf_counter() - t0
     lg, books = asm.result()
-    meta = {"seed": scn.seed, "policy": opts.run.policy, "alloc": opts.run.alloc, "V": scn.lyapunov.V,
-            "discount": scn.learning.discount, "sight_m": scn.learning.sight_m,
-            "alpha_balance": scn.learning.alpha_balance, "learn": opts.run.learn and opts.run.policy == "dqn",
-            "runtime": "distributed", "mode": "realtime" if opts.realtime else "lockstep", "run_id": opts.run_id}
+    meta = distributed_identity(scn, opts.run.policy, opts.run.alloc, opts.run.learn,
+                                "realtime" if opts.realtime else "lockstep", opts.run_id)
     summary = summarize(lg, books, meta, wall)
     summary.update(asm.service_figures())  # agent restarts show as agent_rejoins (the twin counts them)
     if restarts:  # only `up` knows (a report from a recording has the rest)

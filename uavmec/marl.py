@@ -19,6 +19,7 @@ from pettingzoo import ParallelEnv
 from agents.pilot import observation_of
 from core.allocate import allocator_for
 from core.config import Scenario
+from core.reward import path_step_reward
 from twin import world as w
 from uavmec.engine import fly_step
 
@@ -85,7 +86,7 @@ class UavMecParallelEnv(ParallelEnv):
         self._state, self._queue = flown.state, flown.queue_bits
         self._slot += n
         done = self._slot >= self.max_slots
-        rewards = flown.collected_bits / scn.learning.reward_scale_bits
+        rewards = path_step_reward(flown.collected_bits, scn.learning)
         infos = {a: {"queue_bits": int(self._queue[i]), "collected_bits": int(flown.collected_bits[i]),
                      "urgency": urgency, "slot": self._slot} for i, a in enumerate(self.possible_agents)}
         obs = self._observations()

@@ -7,7 +7,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from core.books import Books
-from protocol.messages import AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
+from protocol.keys import Topic
+from protocol.messages import BUS_DROPPED, AgentTelemetry, Health, RunDone, UrgencyMap, WorldSlot
 from uavmec.runlog import RunLog
 
 
@@ -35,13 +36,13 @@ class RunAssembler:
 
     def on_message(self, topic: str, m: Any) -> None:
         """File one message by its topic (others are ignored)."""
-        if topic == "twin/slot":
+        if topic == Topic.WORLD_SLOT:
             self.on_world(m)
-        elif topic == "uav/*/telemetry":
+        elif topic == Topic.TELEMETRY:
             self.on_telemetry(m)
-        elif topic == "twin/done":
+        elif topic == Topic.DONE:
             self.on_done(m)
-        elif topic == "twin/map":
+        elif topic == Topic.URGENCY_MAP:
             self.on_map(m)
         elif isinstance(m, Health):
             self.health[m.service] = m
@@ -60,6 +61,7 @@ class RunAssembler:
             out["cloud_resumed_at_step"] = cloud.counters["resumed_at_step"]
             out["cloud_resumed_grad_steps"] = cloud.counters.get("resumed_grad_steps", 0)
         out["fallback_slots"] = self.fallbacks  # served by the agents' safe rule: no allocation in time
+        out["bus_dropped"] = {name: h.counters.get(BUS_DROPPED, 0) for name, h in sorted(self.health.items())}
         return out
 
     def rejected_inputs(self) -> dict[str, dict[str, int]]:

@@ -39,22 +39,14 @@ import zenoh
 from mcap.writer import CompressionType, Writer
 
 from protocol.codec import ProtocolError, decode, decode_weights
-from protocol.keys import Keys
+from protocol.keys import Keys, Topic
 from protocol.messages import (
-    AgentAction,
-    AgentTelemetry,
-    Allocation,
-    Collection,
-    Experience,
-    Health,
     Message,
-    PolicyReady,
     RunDone,
     RunMeta,
-    SensorSquare,
-    UavPose,
     UrgencyMap,
     WorldSlot,
+    message_of,
 )
 from protocol.schema import schema_json
 from runtime.bus import Bus, Endpoints
@@ -62,25 +54,10 @@ from uavmec import __version__, foxglove
 
 log = logging.getLogger("uavmec.record")
 
-TOPIC_TYPES: dict[str, type[Message]] = {
-    "meta": RunMeta, "twin/slot": WorldSlot, "twin/map": UrgencyMap, "twin/done": RunDone,
-    "uav/*/collect": Collection, "uav/*/square": SensorSquare, "uav/*/pose": UavPose, "uav/*/action": AgentAction,
-    "uav/*/telemetry": AgentTelemetry, "uav/*/experience": Experience, "cloud/alloc": Allocation,
-    "cloud/policy": PolicyReady,
-}
-"""The message type of every JSON topic of a run (`Keys.topic_of`); health/<service> carries Health."""
-WEIGHTS_TOPIC = "cloud/weights"
 BINARY_ENCODING = "application/octet-stream"
 SCHEMA_PREFIX = "uavmec."
 RECORDER = "recorder"
 """the recorder's service name (its liveliness token `alive/recorder`, what `twin --wait-for` names)."""
-
-
-def message_type(topic: str) -> type[Message] | None:
-    """The message type a run topic carries, None for the weights and for unknown topics."""
-    if topic.startswith("health/"):
-        return Health
-    return TOPIC_TYPES.get(topic)
 
 
 @dataclass(frozen=True)
@@ -370,10 +347,10 @@ class Recorder:
             self.reject("foreign", f"{s.key} is not under {self.keys.root}")
             return
         topic = self.keys.topic_of(s.key)
-        if topic == WEIGHTS_TOPIC:
+        if topic == Topic.WEIGHTS:
             self._handle_weights(s)
             return
-        cls = message_type(topic)
+        cls = message_of(topic)
         if cls is None:
             self.reject("unknown_topic", s.key)
             self.sink.declare(s.key, BINARY_ENCODING, metadata={"uavmec.topic": topic})
@@ -421,9 +398,9 @@ class Recorder:
 
     def _write_weights(self, s: Sample) -> None:
         self.sink.declare(s.key, BINARY_ENCODING, metadata={
-            "uavmec.topic": WEIGHTS_TOPIC, "uavmec.format": "UMW1 weight blob (protocol.codec.encode_weights)",
+            "uavmec.topic": Topic.WEIGHTS, "uavmec.format": "UMW1 weight blob (protocol.codec.encode_weights)",
             "uavmec.header_schema": SCHEMA_PREFIX + "WeightsHeader"})
-        self._write(WEIGHTS_TOPIC, s.key, s.payload, s.log_ns, self.clock.now_ns)
+        self._write(Topic.WEIGHTS, s.key, s.payload, s.log_ns, self.clock.now_ns)
 
     def _foxglove(self, msg: Message, log_ns: int, pub_ns: int) -> None:
         if isinstance(msg, WorldSlot):

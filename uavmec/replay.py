@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from protocol.codec import ProtocolError, decode, encode
-from protocol.keys import Keys
+from protocol.keys import Keys, Topic
 from protocol.messages import RunMeta
 from runtime.bus import Bus, Endpoints
 from uavmec.recording import RecordingError, open_recording
@@ -79,7 +79,7 @@ def replay(paths: Sequence[Path], endpoints: Endpoints, opts: ReplayOptions,
                 continue
             key = keys.root + "/" + r.topic[len(src_root):]
             data = r.data
-            if keys.topic_of(key) == "meta":
+            if keys.topic_of(key) == Topic.META:
                 data = _renamed_meta(data, dst)
                 meta_payload = data
             if t_first is None:

@@ -16,15 +16,25 @@ from typing import Any
 import numpy as np
 
 from protocol.codec import ProtocolError, decode
-from protocol.keys import Keys, agent_service
-from protocol.messages import AgentTelemetry, Health, Message, RunDone, RunMeta, UrgencyMap, WorldSlot
+from protocol.keys import Keys, Topic, agent_service, health_topic
+from protocol.messages import (
+    HEALTH_PREFIX,
+    AgentTelemetry,
+    Health,
+    Message,
+    RunDone,
+    RunMeta,
+    UrgencyMap,
+    WorldSlot,
+    message_of,
+)
 from uavmec.monitor import RunAssembler
 from uavmec.recording import Recording, RecordingError, open_recording
-from uavmec.runlog import summarize, write_outputs
+from uavmec.runlog import distributed_identity, summarize, write_outputs
 
 log = logging.getLogger("uavmec.report")
-_WANTED: dict[str, type[Message]] = {"meta": RunMeta, "twin/slot": WorldSlot, "uav/*/telemetry": AgentTelemetry,
-                                     "twin/done": RunDone, "twin/map": UrgencyMap}
+_WANTED = frozenset({Topic.META, Topic.WORLD_SLOT, Topic.TELEMETRY, Topic.DONE, Topic.URGENCY_MAP})
+"""What a report reads of a recording (besides every service's Health)."""
 
 
 def summary_meta(meta: RunMeta) -> dict[str, Any]:
@@ -32,10 +42,7 @@ def summary_meta(meta: RunMeta) -> dict[str, Any]:
     from runtime.service import scenario_of
 
     scn = scenario_of(meta)
-    return {"seed": scn.seed, "policy": meta.policy, "alloc": meta.alloc, "V": scn.lyapunov.V,
-            "discount": scn.learning.discount, "sight_m": scn.learning.sight_m,
-            "alpha_balance": scn.learning.alpha_balance, "learn": meta.learn and meta.policy == "dqn",
-            "runtime": "distributed", "mode": meta.mode, "run_id": meta.run_id}
+    return distributed_identity(scn, meta.policy, meta.alloc, meta.learn, meta.mode, meta.run_id)
 
 
 def report(paths: Sequence[Path], out: Path, *, pictures: bool = True) -> dict[str, Any]:
@@ -51,7 +58,7 @@ def report(paths: Sequence[Path], out: Path, *, pictures: bool = True) -> dict[s
         if not r.topic.startswith(keys.root + "/"):
             continue
         topic = keys.topic_of(r.topic)
-        cls = _WANTED.get(topic) or (Health if topic.startswith("health/") else None)
+        cls = message_of(topic) if topic in _WANTED or topic.startswith(HEALTH_PREFIX) else None
         if cls is None:
             continue
         try:
@@ -77,7 +84,7 @@ def _write(rec: Recording, meta: RunMeta, msgs: list[tuple[str, Message, int]], 
     # The assembler files messages by topic as the launcher hands them over (its health reports too,
     # where this RunAssembler keeps them).
     file = getattr(asm, "on_message", None)
-    services = {f"health/{s}" for s in ("twin", "cloud", *(agent_service(k) for k in range(meta.uavs)))}
+    services = {health_topic(s) for s in ("twin", "cloud", *(agent_service(k) for k in range(meta.uavs)))}
     for topic, msg, log_ns in msgs:
         if isinstance(msg, Health) and topic not in services:  # the launcher hears these services' only
             continue

@@ -16,6 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.books import Books
+from core.choices import LEARNED_POLICIES, AllocatorName, PolicyName
+from core.config import Scenario
 
 FloatArray = NDArray[np.float64]
 
@@ -98,6 +100,19 @@ class RunLog:
     def load_npz(cls, path: Path) -> RunLog:
         with np.load(path) as data:
             return cls(**{f.name: data[f.name] for f in fields(cls)})
+
+
+def run_identity(scn: Scenario, policy: PolicyName, alloc: AllocatorName, learn: bool) -> dict[str, Any]:
+    """What a run is, as summary.json opens (the same for `sim`, `up` and a report of a recording)."""
+    return {"seed": scn.seed, "policy": policy, "alloc": alloc, "V": scn.lyapunov.V,
+            "discount": scn.learning.discount, "sight_m": scn.learning.sight_m,
+            "alpha_balance": scn.learning.alpha_balance, "learn": learn and policy in LEARNED_POLICIES}
+
+
+def distributed_identity(scn: Scenario, policy: PolicyName, alloc: AllocatorName, learn: bool, mode: str,
+                         run_id: str) -> dict[str, Any]:
+    """`run_identity` of a distributed run (`up` live, or `report` from its recording)."""
+    return {**run_identity(scn, policy, alloc, learn), "runtime": "distributed", "mode": mode, "run_id": run_id}
 
 
 def summarize(log: RunLog, books: Books, meta: dict[str, Any], wall_s: float) -> dict[str, Any]:

@@ -9,7 +9,7 @@ from cloud.network import configure_torch
 from core.config import Scenario, save_scenario
 from twin.world import urgency_grid
 from uavmec.engine import RunOptions, RunResult, run
-from uavmec.runlog import summarize, write_outputs
+from uavmec.runlog import run_identity, summarize, write_outputs
 
 
 def options_from_args(args: argparse.Namespace) -> RunOptions:
@@ -19,9 +19,7 @@ def options_from_args(args: argparse.Namespace) -> RunOptions:
 
 def run_meta(scn: Scenario, opts: RunOptions, result: RunResult) -> dict[str, Any]:
     """The run's identity in summary.json."""
-    return {"seed": scn.seed, "policy": opts.policy, "alloc": opts.alloc, "V": scn.lyapunov.V,
-            "discount": scn.learning.discount, "sight_m": scn.learning.sight_m,
-            "alpha_balance": scn.learning.alpha_balance, "learn": opts.learn and opts.policy == "dqn",
+    return {**run_identity(scn, opts.policy, opts.alloc, opts.learn),
             "train_steps": result.train_steps, "mean_loss": result.mean_loss}
 
 

@@ -28,7 +28,7 @@ from servicerun import Services
 
 from core.config import Scenario, dumps_toml, scenario_from_dict, scenario_to_dict
 from protocol.codec import decode, decode_weights, encode, encode_weights
-from protocol.keys import Keys
+from protocol.keys import Keys, Topic
 from protocol.mavlink import GeoOrigin, ned_to_geodetic
 from protocol.messages import (
     AgentTelemetry,
@@ -103,7 +103,7 @@ def test_every_json_channel_carries_a_schema_its_messages_validate_against(live:
                 assert doc == json.loads((GOLDEN_DIR / f"{schema.name[len('uavmec.'):]}.json").read_text())
         else:
             binary.add(ch.topic)
-    assert binary == {root_of(live.summary) + "cloud/weights"}
+    assert binary == {root_of(live.summary) + Topic.WEIGHTS}
     for _schema, ch, m in msgs:
         if ch.id in validators:
             errors = list(validators[ch.id].iter_errors(json.loads(m.data)))
@@ -311,12 +311,12 @@ def test_recorder_killed_mid_run_leaves_a_readable_file(tmp_path: Path) -> None:
     assert rec.metadata["uavmec.run"]["run_id"] == run_id
     slots, n = [], 0
     keys = Keys(run_id)
-    from uavmec.recorder import message_type
+    from protocol.messages import message_of
 
     for r in rec.records():
         n += 1
         if r.topic.startswith(keys.root):
-            cls = message_type(keys.topic_of(r.topic))
+            cls = message_of(keys.topic_of(r.topic))
             if cls is not None:
                 msg = decode(r.data, cls)  # every message read back is whole and valid
                 if isinstance(msg, WorldSlot):

@@ -28,6 +28,7 @@ from servicerun import Services
 
 from core.config import Fleet
 from protocol.codec import MAX_GRID_JSON_BYTES, MAX_JSON_BYTES
+from protocol.keys import Topic
 from runtime.bus import Endpoints, free_port
 from uavmec.launcher import uavmec_command
 
@@ -82,7 +83,7 @@ def _wait_for_text(services: Services, name: str, text: str, timeout_s: float) -
 
 OVERSIZED = b'{"schema_version":1,"pad":"' + b"x" * MAX_JSON_BYTES + b'"}'
 BAD = {  # key below the run root -> payload; each must be refused with the kind named
-    "cloud/alloc": [b"\x00\xff not json", b'{"schema_version":99,"slot":1}',
+    Topic.ALLOC: [b"\x00\xff not json", b'{"schema_version":99,"slot":1}',
                     b'{"schema_version":1,"slot":2,"scheme":"lyapunov","f_hz":[1e999,1,1],"p_w":[0,0,0],'
                     b'"share":[0.3,0.3,0.3],"live":[true,true,true],"objective":0}', OVERSIZED],
     "uav/1/telemetry": [b'{"schema_version":1,"slot":3,"uav_id":2}'],  # uav 2's data under uav 1's key
@@ -94,8 +95,8 @@ BAD = {  # key below the run root -> payload; each must be refused with the kind
     "uav/0/action": [OVERSIZED],
     "uav/0/square": [b"[" * (MAX_GRID_JSON_BYTES + 1)],  # over a grid message's cap
 }
-COPIED = ("cloud/alloc", "cloud/policy", "cloud/weights", "twin/slot", "uav/*/collect", "uav/*/square",
-          "uav/*/action", "uav/*/telemetry", "uav/*/experience")
+COPIED = (Topic.ALLOC, Topic.POLICY, Topic.WEIGHTS, Topic.WORLD_SLOT, Topic.COLLECT, Topic.SQUARE,
+          Topic.ACTION, Topic.TELEMETRY, Topic.EXPERIENCE)
 """what the stranger hears of the run and puts again: every message at once (a duplicate), and
 old ones later (a replay)."""
 REPLAY_AGE_SLOTS = 15
@@ -108,7 +109,7 @@ def hearers(rel: str, uavs: int) -> list[str]:
     """The services subscribed to a key below the run root (serve_twin, serve_cloud, serve_agent)."""
     if rel.startswith("cloud/"):  # alloc, policy, weights
         return [f"agent-{i}" for i in range(uavs)]
-    if rel == "twin/slot":
+    if rel == Topic.WORLD_SLOT:
         return ["cloud"]
     _, k, topic = rel.split("/")
     return {"collect": [f"agent-{k}"], "square": [f"agent-{k}"], "action": ["twin"],
@@ -149,7 +150,7 @@ class Copier:
         self.heard.put((key[len(self.root) + 1:], payload))
 
     def _index(self, rel: str, payload: bytes) -> int:
-        if rel == "cloud/weights":
+        if rel == Topic.WEIGHTS:
             (n,) = struct.unpack("<I", payload[4:8])
             return int(json.loads(payload[8:8 + n])["version"])
         msg = json.loads(payload)
@@ -170,7 +171,7 @@ class Copier:
             if self.now >= self.slots - QUIET_SLOTS:
                 continue
             index = self._index(rel, payload)
-            weights = rel == "cloud/weights"
+            weights = rel == Topic.WEIGHTS
             if weights:
                 self.versions.append(index)
             self.old[weights].append((rel, payload, index))

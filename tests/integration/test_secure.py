@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from protocol.keys import Topic
 from runtime.bus import free_port
 from uavmec.launcher import uavmec_command
 from uavmec.router import router_config
@@ -44,8 +45,8 @@ def test_only_the_owner_may_publish(tmp_path: Path) -> None:
         cloud = _client(locator, prof.client_extra("cloud"))
         twin = _client(locator, prof.client_extra("twin"))
         # forbidden: another UAV's keys, the cloud's keys, the twin's per-UAV keys
-        for key in ("uav/0/action", "uav/0/telemetry", "cloud/alloc", "cloud/weights", "uav/1/collect",
-                    "twin/slot", "health/cloud"):
+        for key in ("uav/0/action", "uav/0/telemetry", Topic.ALLOC, Topic.WEIGHTS, "uav/1/collect",
+                    Topic.WORLD_SLOT, "health/cloud"):
             agent1.put(f"uavmec/r/{key}", b"forbidden")
         twin.put("uavmec/r/cloud/alloc", b"forbidden")
         cloud.put("uavmec/r/uav/1/action", b"forbidden")

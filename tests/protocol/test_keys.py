@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.keys import MAX_UAVS, ROOT, UAV_TOPICS, Keys, agent_service, check_run_id
+from protocol.keys import MAX_UAVS, ROOT, UAV_TOPICS, Keys, Topic, agent_service, check_run_id
 
 RUN = "paper-fig5_seed7"
 
@@ -94,11 +94,11 @@ def test_uav_of_and_topic_of_parse_every_per_uav_key(keys: Keys) -> None:
 
 
 def test_topic_of_other_keys(keys: Keys) -> None:
-    assert keys.topic_of(keys.alloc) == "cloud/alloc"
-    assert keys.topic_of(keys.policy) == "cloud/policy"
-    assert keys.topic_of(keys.weights) == "cloud/weights"
-    assert keys.topic_of(keys.world_slot) == "twin/slot"
-    assert keys.topic_of(keys.urgency_map) == "twin/map"
+    assert keys.topic_of(keys.alloc) == Topic.ALLOC
+    assert keys.topic_of(keys.policy) == Topic.POLICY
+    assert keys.topic_of(keys.weights) == Topic.WEIGHTS
+    assert keys.topic_of(keys.world_slot) == Topic.WORLD_SLOT
+    assert keys.topic_of(keys.urgency_map) == Topic.URGENCY_MAP
     assert keys.topic_of(keys.meta) == "meta"
     assert keys.topic_of(keys.health("cloud")) == "health/cloud"
     assert keys.topic_of(keys.alive("agent-4")) == "alive/agent-4"
@@ -188,3 +188,20 @@ def test_invalid_service_names_are_rejected(keys: Keys, service: str) -> None:
         keys.health(service)
     with pytest.raises(ValueError, match="service"):
         keys.alive(service)
+
+
+def test_one_table_says_what_every_topic_carries() -> None:
+    from protocol.messages import JSON_MESSAGES, TOPIC_MESSAGES, Health, WeightsHeader, message_of
+
+    # Every topic but the binary weights carries a JSON message; every JSON message has a topic
+    # (Health under health/<service>, WeightsHeader inside the weights blob).
+    assert set(TOPIC_MESSAGES) == set(Topic) - {Topic.WEIGHTS}
+    assert set(TOPIC_MESSAGES.values()) == set(JSON_MESSAGES) - {Health, WeightsHeader}
+    assert message_of("health/agent-3") is Health and message_of(Topic.WEIGHTS) is None
+    assert message_of("uav/*/nothing") is None and message_of("twin/slot") is TOPIC_MESSAGES[Topic.WORLD_SLOT]
+    keys = Keys(RUN)
+    for topic in Topic:
+        key = keys.uav(4, topic) if topic.startswith("uav/*/") else f"{keys.root}/{topic.value}"
+        assert keys.topic_of(key) == topic
+    with pytest.raises(ValueError, match="not a per-UAV topic"):
+        keys.uav(0, Topic.ALLOC)

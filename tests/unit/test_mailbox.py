@@ -11,13 +11,13 @@ from collections.abc import Iterator
 import pytest
 
 from protocol.codec import encode, encode_weights
-from protocol.keys import Keys
+from protocol.keys import Keys, Topic
 from protocol.messages import Collection, Message
 from runtime.bus import Bus, Endpoints, Inbound
-from runtime.mailbox import Mailbox, Route
+from runtime.mailbox import Mailbox
 
 KEYS = Keys("mailbox-test")
-TOPIC = "uav/*/collect"
+TOPIC = Topic.COLLECT
 
 
 @pytest.fixture
@@ -37,7 +37,7 @@ def weights(version: int) -> Inbound:
 
 def counting(bus: Bus) -> tuple[Mailbox, dict[int, int]]:
     """A mailbox whose hook adds up the collected bits per slot, as an agent's reward does."""
-    mail = Mailbox(bus, {TOPIC: Route(Collection, "slot")}, uavs=2)
+    mail = Mailbox(bus, {TOPIC: "slot"}, uavs=2)
     bits: dict[int, int] = {}
 
     def on_message(topic: str, msg: Message) -> None:

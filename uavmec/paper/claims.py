@@ -62,7 +62,7 @@ def coverage_claims(cov: dict[str, Any]) -> list[Claim]:
     fig = "4a"
     return [
         _claim("C1", fig, "Random K=6 has the highest mean urgency and the largest std of urgency over the run "
-               "(MODEL.md 'stability' metric) of the four curves.", c1, ev),
+               "(MODEL.md §2.2 'stability') of the four curves.", c1, ev),
         _claim("C2", fig, f"DQN K=6 M=168 mean urgency <= {MUCH} x random K=6, and a smaller std.", c2,
                {k: ev[k] for k in ("random_k6_mean", "dqn_k6_m168_mean", "random_k6_std", "dqn_k6_m168_std")}
                | {"ratio": m["dqn_k6_m168"] / m["random_k6"]}),

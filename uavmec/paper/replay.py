@@ -14,10 +14,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from core.allocate import allocator_for
+from core.allocate import allocate_and_serve, allocator_for
 from core.channel import channel_gain, cloud_distance_m
 from core.config import Scenario
-from core.edge import serve
 from core.streams import Stream, rng
 
 FloatArray = NDArray[np.float64]
@@ -89,9 +88,7 @@ def replay(trace: Trace, scn: Scenario, alloc: str) -> ReplayResult:
     power = np.zeros(slots)
     processed = offloaded = 0
     for t in range(slots):
-        a = fn(queue.astype(np.float64), gain[t])
-        s = serve(queue, trace.collected_bits[t], a.f_hz, a.p_w, a.share, gain[t], scn.compute, scn.radio,
-                  scn.slot_s)
+        _, s = allocate_and_serve(fn, queue, trace.collected_bits[t], gain[t], scn)
         queue = s.queue_bits
         mean_q[t] = queue.mean()
         power[t] = float(np.dot(weights, s.power_w))
