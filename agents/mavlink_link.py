@@ -73,16 +73,16 @@ class FlightControllerLink:
     (`now_s`) are seconds of `clock` (default `time.monotonic`) and may be omitted.
     """
 
-    def __init__(self, k: int, fc_address: str | Address, signing_key: bytes | None = None, *,
+    def __init__(self, sysid: int, fc_address: str | Address, signing_key: bytes | None = None, *,
                  speed_m_s: float = 3.2, vertical_speed_m_s: float = 2.0, setpoint_rate_hz: float = 4.0,
                  heartbeat_rate_hz: float = 1.0, feed_forward_horizon_s: float = 0.5,
                  bind: Address | None = None, link_id: int = 1,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        if not 1 <= k <= 250:
-            raise ValueError(f"system id k must be in 1..250, got {k}")
+        if not 1 <= sysid <= 250:
+            raise ValueError(f"system id must be in 1..250, got {sysid}")
         if setpoint_rate_hz < 2.0:
             raise ValueError("setpoints must be re-sent at >= 2 Hz (offboard/guided timeouts)")
-        self.k = k
+        self.sysid = sysid
         self.speed_m_s = float(speed_m_s)
         self.vertical_speed_m_s = float(vertical_speed_m_s)
         self.setpoint_period_s = 1.0 / setpoint_rate_hz
@@ -90,7 +90,7 @@ class FlightControllerLink:
         self.feed_forward_horizon_s = float(feed_forward_horizon_s)
         self._clock = clock
         self._t0 = clock()
-        self.mav = pm.new_mavlink(k, pm.COMP_COMPANION)
+        self.mav = pm.new_mavlink(sysid, pm.COMP_COMPANION)
         if signing_key is not None:
             pm.enable_signing(self.mav, signing_key, link_id=link_id)
         addr = parse_link_address(fc_address)
@@ -212,7 +212,7 @@ class FlightControllerLink:
             return
         vn, ve, vd = self.feed_forward_m_s(now)
         n, e, d = pm.ground_to_ned(*t)
-        msg = pm.setpoint_local_ned(self.k, pm.COMP_AUTOPILOT, n, e, d, vn, ve, vd, time_boot_ms=self._boot_ms(now))
+        msg = pm.setpoint_local_ned(self.sysid, pm.COMP_AUTOPILOT, n, e, d, vn, ve, vd, time_boot_ms=self._boot_ms(now))
         if self._send(msg):
             self.setpoints_sent += 1
 
@@ -243,10 +243,10 @@ class FlightControllerLink:
             if mode is None:
                 ap = self.heartbeat.autopilot if self.heartbeat is not None else mavlink2.MAV_AUTOPILOT_GENERIC
                 mode = 6 if ap == mavlink2.MAV_AUTOPILOT_PX4 else pm.ARDUPILOT_COPTER_GUIDED
-            self._send(pm.set_mode_command(self.k, mode))
-            self._send(pm.arm_command(self.k, True))
+            self._send(pm.set_mode_command(self.sysid, mode))
+            self._send(pm.arm_command(self.sysid, True))
             if takeoff_alt_m is not None:
-                self._send(pm.command_long(self.k, pm.COMP_AUTOPILOT, mavlink2.MAV_CMD_NAV_TAKEOFF,
+                self._send(pm.command_long(self.sysid, pm.COMP_AUTOPILOT, mavlink2.MAV_CMD_NAV_TAKEOFF,
                                            [0, 0, 0, math.nan, math.nan, math.nan, takeoff_alt_m]))
 
     # ---- in ----------------------------------------------------------------------------
@@ -270,7 +270,7 @@ class FlightControllerLink:
             self.rejected_signature += dec.rejected_signature
             ours = False
             for msg in dec.messages:
-                if pm.source(msg) != (self.k, pm.COMP_AUTOPILOT):
+                if pm.source(msg) != (self.sysid, pm.COMP_AUTOPILOT):
                     continue  # another vehicle's or component's traffic
                 ours = True
                 self.messages_in += 1
@@ -340,7 +340,7 @@ class FlightControllerLink:
             while not self._stop.wait(period_s):
                 self.tick()
 
-        self._thread = threading.Thread(target=run, name=f"mavlink-link-{self.k}", daemon=True)
+        self._thread = threading.Thread(target=run, name=f"mavlink-link-{self.sysid}", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:

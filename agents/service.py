@@ -108,18 +108,18 @@ class Sensed(NamedTuple):
 class Agent:
     """Agent k's state and loop."""
 
-    def __init__(self, k: int, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus,
+    def __init__(self, uav_id: int, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus,
                  link: FlightControllerLink | None = None) -> None:
-        if not 0 <= k < scn.fleet.count:
-            raise ValueError(f"agent id {k} is outside this run's UAVs 0..{scn.fleet.count - 1}")
-        self.k, self.scn, self.meta, self.opts, self.bus = k, scn, meta, opts, bus
+        if not 0 <= uav_id < scn.fleet.count:
+            raise ValueError(f"agent id {uav_id} is outside this run's UAVs 0..{scn.fleet.count - 1}")
+        self.uav_id, self.scn, self.meta, self.opts, self.bus = uav_id, scn, meta, opts, bus
         self.keys = bus.keys
         self.mail = Mailbox(bus, {Topic.SQUARE: "step",
                                   Topic.COLLECT: "slot",
                                   Topic.ALLOC: "slot",
                                   Topic.POLICY: "step",
                                   Topic.DONE: None}, scn.fleet.count)
-        self.streams = [agent_streams(scn.seed, k)]
+        self.streams = [agent_streams(scn.seed, uav_id)]
         self.policy: PolicyName = meta.policy
         self.net = None
         if meta.policy == "dqn":  # zero weights until the cloud's arrive (it acts only after they do)
@@ -136,7 +136,7 @@ class Agent:
         self.step_bits: dict[int, int] = {}
         self.step_seen: dict[int, int] = {}
         self.mail.on_message = self.on_message
-        self.action = 8
+        self.action = HOVER
         self.link = link
         self.terrain = terrain_of(scn) if link is not None else None
         self.fc_position_off = 0
@@ -178,7 +178,7 @@ class Agent:
     def wait_for(self, ready: Any, what: str, timeout_s: float) -> bool:
         ok: bool = self.mail.wait(ready, timeout_s)
         if not ok:
-            log.warning("agent %d: no %s within %.1f s", self.k, what, timeout_s)
+            log.warning("agent %d: no %s within %.1f s", self.uav_id, what, timeout_s)
         return ok
 
     def steps_slots(self, step: int) -> int:
@@ -187,7 +187,7 @@ class Agent:
 
     def on_message(self, topic: str, msg: Any) -> None:
         """Runs as messages are filed: count the step's collected bits, send an experience early."""
-        if topic == Topic.COLLECT and msg.uav_id == self.k:
+        if topic == Topic.COLLECT and msg.uav_id == self.uav_id:
             step = msg.slot // self.scn.fleet.slots_per_step
             self.step_bits[step] = self.step_bits.get(step, 0) + msg.collected_bits
             self.step_seen[step] = self.step_seen.get(step, 0) + 1
@@ -198,12 +198,12 @@ class Agent:
         """The observation of step `step`, from its square (computed once)."""
         if self.cache is not None and self.cache.step == step:
             return self.cache
-        sq: SensorSquare | None = self.mail.get(Topic.SQUARE, step, self.k)
+        sq: SensorSquare | None = self.mail.get(Topic.SQUARE, step, self.uav_id)
         if sq is None:
             return None
         uav_xy = np.column_stack([sq.uav_x_m, sq.uav_y_m])
         square = sq.phi()[None]
-        obs = observation_of(square, uav_xy, np.array([self.k]), self.scn) if self.policy == "dqn" else None
+        obs = observation_of(square, uav_xy, np.array([self.uav_id]), self.scn) if self.policy == "dqn" else None
         self.cache = Sensed(step, square, obs, uav_xy)
         return self.cache
 
@@ -220,10 +220,10 @@ class Agent:
         if nxt is None or nxt.obs is None:
             return
         reward = float(path_step_reward(self.step_bits.get(p.step, 0), self.scn.learning))
-        self.bus.publish(self.keys.uav(self.k, "experience"), Experience(
-            step=p.step, uav_id=self.k, action=p.action, reward=reward, grid=self.scn.learning.grid,
+        self.bus.publish(self.keys.uav(self.uav_id, "experience"), Experience(
+            step=p.step, uav_id=self.uav_id, action=p.action, reward=reward, grid=self.scn.learning.grid,
             obs=pack_array(p.obs, "<f4"), next_obs=pack_array(nxt.obs[0], "<f4")))
-        log.debug("agent %d: experience of step %d sent", self.k, p.step)
+        log.debug("agent %d: experience of step %d sent", self.uav_id, p.step)
         self.pending = None
 
     def path_step(self, step: int) -> bool:
@@ -232,12 +232,12 @@ class Agent:
         first = step * self.scn.fleet.slots_per_step
 
         def observed() -> bool:  # the square, or (real time) the step's slots already under way without it
-            return self.sensed(step) is not None or self.mail.get(Topic.COLLECT, first, self.k) is not None
+            return self.sensed(step) is not None or self.mail.get(Topic.COLLECT, first, self.uav_id) is not None
 
         if not self.wait_for(observed, f"square of step {step}", self._twin_timeout()):
             return Topic.DONE not in self.mail.latest  # the twin ended the run: stop; else go on waiting
         if self.sensed(step) is None:  # its square went out before we listened (a restart): hover this step
-            log.warning("agent %d: no square of step %d, hovering through it", self.k, step)
+            log.warning("agent %d: no square of step %d, hovering through it", self.uav_id, step)
             self.action, self.pending = HOVER, None
             return True
         seen = self.sensed(step)
@@ -248,19 +248,20 @@ class Agent:
         self.follow_cloud(step)
         if self.net is not None:
             self.adopt_weights()
-        ids = np.array([self.k])
+        ids = np.array([self.uav_id])
         choice: Choice = decide(self.policy, step, seen.square, seen.obs, seen.uav_xy, ids, self.scn, self.streams,
                                 self.net, explore_on=self.meta.learn)
         self.action = int(choice.actions[0])
         target = waypoints(seen.uav_xy[ids], choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
         if self.link is not None:
-            self.fly(seen.uav_xy[self.k], target)
-        self.bus.publish(self.keys.uav(self.k, "action"), AgentAction(
-            step=step, uav_id=self.k, action=self.action, target_x_m=float(target[0]), target_y_m=float(target[1]),
+            self.fly(seen.uav_xy[self.uav_id], target)
+        self.bus.publish(self.keys.uav(self.uav_id, "action"), AgentAction(
+            step=step, uav_id=self.uav_id, action=self.action, target_x_m=float(target[0]), target_y_m=float(target[1]),
             epsilon=choice.epsilon, weights_version=max(self.weights_version, 0)))
         if choice.observation is not None and self.meta.learn:
             if self.pending is not None:
-                log.debug("agent %d: experience of step %d still pending at step %d", self.k, self.pending.step, step)
+                log.debug("agent %d: experience of step %d still pending at step %d", self.uav_id, self.pending.step,
+                          step)
             self.pending = Pending(step, choice.observation[0], self.action)
             self.try_experience()  # its reward and o' may be in already (the twin runs ahead)
         self.mail.done_with(Topic.SQUARE, step)
@@ -283,7 +284,7 @@ class Agent:
                           f"policy of step {step}", wait)
         ready: PolicyReady | None = self.mail.get(Topic.POLICY, step)
         if self.attached != (ready is not None):
-            log.warning("agent %d: %s at path step %d", self.k,
+            log.warning("agent %d: %s at path step %d", self.uav_id,
                         "the cloud serves again" if ready is not None else "no cloud: safe allocation", step)
         self.attached = ready is not None
         if ready is not None and self.net is not None:
@@ -320,10 +321,10 @@ class Agent:
 
     # -- one slot --------------------------------------------------------------------------------
     def serve_slot(self, slot: int) -> None:
-        if not self.wait_for(lambda: self.mail.get(Topic.COLLECT, slot, self.k) is not None,
+        if not self.wait_for(lambda: self.mail.get(Topic.COLLECT, slot, self.uav_id) is not None,
                              f"collection of slot {slot}", self._twin_timeout()):
             return
-        col: Collection = self.mail.take(Topic.COLLECT, slot, self.k)
+        col: Collection = self.mail.take(Topic.COLLECT, slot, self.uav_id)
         if self.opts.realtime:
             budget = 0.8 * self.scn.slot_s / self.opts.speed
         else:
@@ -333,18 +334,18 @@ class Agent:
         scn = self.scn
         if alloc is not None:
             self.last_alloc = alloc
-            f, p, a, source = alloc.f_hz[self.k], alloc.p_w[self.k], alloc.share[self.k], "cloud"
+            f, p, a, source = alloc.f_hz[self.uav_id], alloc.p_w[self.uav_id], alloc.share[self.uav_id], "cloud"
         else:  # the safe rule: process on board at f*(Q), offload nothing (no band was granted)
             self.fallbacks += 1
-            k = scn.fleet.count
-            f = float(optimal_frequency(self.queue.astype(float), scn.lyapunov.V, weights=np.array([1.0 / k]),
+            n_uavs = scn.fleet.count  # w_k = 1/K, as the cloud weighs it
+            f = float(optimal_frequency(self.queue.astype(float), scn.lyapunov.V, weights=np.array([1.0 / n_uavs]),
                                         compute=scn.compute, slot_s=scn.slot_s)[0])
             p, a, source = 0.0, 0.0, "fallback"
         step = serve(self.queue, np.array([col.collected_bits]), np.array([f]), np.array([p]), np.array([a]),
                      np.array([col.gain]), scn.compute, scn.radio, scn.slot_s)
         self.queue = step.queue_bits
-        self.bus.publish(self.keys.uav(self.k, "telemetry"), AgentTelemetry(
-            slot=slot, uav_id=self.k, queue_bits=int(self.queue[0]), collected_bits=col.collected_bits,
+        self.bus.publish(self.keys.uav(self.uav_id, "telemetry"), AgentTelemetry(
+            slot=slot, uav_id=self.uav_id, queue_bits=int(self.queue[0]), collected_bits=col.collected_bits,
             processed_bits=int(step.processed_bits[0]), offloaded_bits=int(step.offloaded_bits[0]),
             power_w=float(step.power_w[0]), f_hz=f, p_w=p, share=a, action=self.action,
             weights_version=max(self.weights_version, 0), alloc_source=source,  # type: ignore[arg-type]
@@ -365,7 +366,7 @@ class Agent:
         """Ask the twin for this UAV's queue and first slot: 0 and 0 in a fresh run; for an agent that
         restarts, the queue its predecessor held and the next slot (no bit is lost). One query: the
         twin hands the bits over when it answers."""
-        for reply in self.bus.session.get(self.keys.uav(self.k, "handover"), timeout=self.opts.join_timeout_s):
+        for reply in self.bus.session.get(self.keys.uav(self.uav_id, "handover"), timeout=self.opts.join_timeout_s):
             if reply.ok is None:
                 continue
             try:
@@ -375,14 +376,14 @@ class Agent:
                 continue
             self.queue[0] = h.queue_bits
             return h.slot
-        raise ServiceError(f"agent {self.k}: the twin did not answer the queue handover")
+        raise ServiceError(f"agent {self.uav_id}: the twin did not answer the queue handover")
 
     def run(self, slot: int = 0) -> None:
         """Fly from `slot` (the handover's) to the run's end."""
         sps = self.scn.fleet.slots_per_step
         step = -(-slot // sps)
         if slot > 0:
-            log.warning("agent %d joins its run under way at slot %d with %d bits", self.k, slot, self.queue[0])
+            log.warning("agent %d joins its run under way at slot %d with %d bits", self.uav_id, slot, self.queue[0])
             self.mail.done_with(Topic.SQUARE, step - 1)
             self.mail.done_with(Topic.COLLECT, slot - 1)
             self.mail.done_with(Topic.ALLOC, slot - 1)
@@ -403,46 +404,46 @@ class Agent:
             self.wait_for(lambda: self.pending is None, "the final square", self._timeout())
         counters = self.counters(slot)
         if self.link is not None:
-            log.info("agent %d MAVLink: %s", self.k, {k: v for k, v in counters.items() if k not in ("slot",)})
+            log.info("agent %d MAVLink: %s", self.uav_id, {name: v for name, v in counters.items() if name != "slot"})
         publish_health(self.bus, counters)
 
 
-def open_link(k: int, scn: Scenario, mavlink: AgentMavlinkOptions) -> FlightControllerLink:
+def open_link(uav_id: int, scn: Scenario, mavlink: AgentMavlinkOptions) -> FlightControllerLink:
     """Agent k's link to its flight controller (system id k + 1), flying at the path speed."""
     assert mavlink.fc is not None
     key = pm.load_key(mavlink.key_file) if mavlink.key_file is not None else None
     speed = pm.path_speed_m_s(scn.fleet.step_m, scn.fleet.slots_per_step, scn.slot_s)
-    return FlightControllerLink(k + 1, mavlink.fc, key, speed_m_s=speed, setpoint_rate_hz=mavlink.setpoint_rate_hz)
+    return FlightControllerLink(uav_id + 1, mavlink.fc, key, speed_m_s=speed, setpoint_rate_hz=mavlink.setpoint_rate_hz)
 
 
-def serve_agent(k: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOptions | None = None) -> None:
+def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOptions | None = None) -> None:
     """Join a run as agent k and fly it to its end."""
     keys = bus.keys
     for topic in ("square", "collect"):
-        bus.subscribe(keys.uav(k, topic))
+        bus.subscribe(keys.uav(uav_id, topic))
     for key in (keys.alloc, keys.policy, keys.weights, keys.done):
         bus.subscribe(key)
     bus.watch_liveliness()  # the cloud's token: whether to wait for its answers
     meta = fetch_meta(bus, opts.join_timeout_s)
     scn = scenario_of(meta)
-    link = open_link(k, scn, mavlink) if mavlink is not None and mavlink.fc else None
+    link = open_link(uav_id, scn, mavlink) if mavlink is not None and mavlink.fc else None
     try:
         if link is not None:
             link.tick()  # the first HEARTBEAT leaves before the liveliness token: the twin knows we fly by MAVLink
             link.start()
-            log.info("agent %d: flight controller %s (system %d) from %s%s", k, mavlink.fc if mavlink else "",
-                     link.k, link.local_address, ", signed" if link.mav.signing.sign_outgoing else "")
-        agent = Agent(k, scn, meta, opts, bus, link)
+            log.info("agent %d: flight controller %s (system %d) from %s%s", uav_id, mavlink.fc if mavlink else "",
+                     link.sysid, link.local_address, ", signed" if link.mav.signing.sign_outgoing else "")
+        agent = Agent(uav_id, scn, meta, opts, bus, link)
         # Before the liveliness token: in a fresh run the twin waits for every token, so this is slot 0.
         start = agent.take_handover()
-        bus.announce(agent_service(k))
+        bus.announce(agent_service(uav_id))
         if start == 0:  # a fresh run starts with the cloud (the twin waits for it): see its token too
             bus.wait_live(["cloud"], opts.join_timeout_s)
         if agent.net is not None:
             agent.fetch_weights()
         t0 = time.monotonic()
         agent.run(start)
-        log.info("agent %d done in %.1f s", k, time.monotonic() - t0)
+        log.info("agent %d done in %.1f s", uav_id, time.monotonic() - t0)
     finally:
         if link is not None:
             link.close()

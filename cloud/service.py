@@ -69,16 +69,16 @@ class Cloud:
         self.copts = cloud_opts = cloud_opts or CloudOptions()
         if min(cloud_opts.checkpoint_every, cloud_opts.weights_every) < 1:
             raise ValueError(f"checkpoint_every and weights_every must be >= 1: {cloud_opts}")
-        self.k = scn.fleet.count
+        self.n_uavs = scn.fleet.count
         self.keys = bus.keys
         self.mail = Mailbox(bus, {Topic.WORLD_SLOT: "slot", Topic.DONE: None,
                                   Topic.TELEMETRY: "slot",
-                                  Topic.EXPERIENCE: "step"}, self.k)
+                                  Topic.EXPERIENCE: "step"}, self.n_uavs)
         self.alloc = allocator_for(scn, meta.alloc)
         self.dqn = meta.policy == "dqn"
         self.learning = self.dqn and meta.learn
         self.learner: Learner | None = make_learner(scn, cloud_opts.load_model) if self.dqn else None
-        self.queue = np.zeros(self.k)
+        self.queue = np.zeros(self.n_uavs)
         self.frames = FrameChain()
         self.published_version = -1
         self.published_grad_steps = -1
@@ -98,7 +98,7 @@ class Cloud:
 
     def live_ids(self) -> list[int]:
         alive = self.bus.live()
-        return [i for i in range(self.k) if agent_service(i) in alive]
+        return [i for i in range(self.n_uavs) if agent_service(i) in alive]
 
     def _barrier(self, topic: str, index: int) -> list[int]:
         """Lock-step: wait for every live agent's entry; real time: take what is there now."""
@@ -108,7 +108,7 @@ class Cloud:
             ok = self.mail.wait(lambda: self.mail.have(topic, index, self.live_ids()), self.opts.answer_timeout_s)
             if not ok:
                 log.warning("cloud: %s %d incomplete after %.0f s", topic, index, self.opts.answer_timeout_s)
-        return [i for i in range(self.k) if self.mail.get(topic, index, i) is not None]
+        return [i for i in range(self.n_uavs) if self.mail.get(topic, index, i) is not None]
 
     # -- learning --------------------------------------------------------------------------------
     def publish_weights(self, step: int) -> None:
@@ -343,7 +343,7 @@ def serve_cloud(opts: ServiceOptions, bus: Bus, cloud_opts: CloudOptions | None 
     if under_way:
         first_step = cloud.rejoin()
     else:  # lock-step: every agent must see the first weights, so wait until they are all up
-        bus.wait_live([agent_service(i) for i in range(cloud.k)], opts.join_timeout_s)
+        bus.wait_live([agent_service(i) for i in range(cloud.n_uavs)], opts.join_timeout_s)
         first_step = 0
     t0 = time.monotonic()
     cloud.run(first_step)
