@@ -10,9 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from core.arrays import FloatArray
 from core.config import Area, Learning
-
-FloatArray = NDArray[np.float64]
 
 
 def cell_centres(centre: FloatArray, learn: Learning) -> tuple[FloatArray, FloatArray]:

@@ -13,13 +13,11 @@ from numpy.typing import NDArray
 
 from agents.observation import observe
 from agents.planners import greedy_actions, hover_actions, random_actions
+from core.arrays import FloatArray, IntArray
 from core.choices import PolicyName
 from core.config import Scenario
 from core.qnet import Policy, epsilon, select_actions
 from core.streams import Stream, rng
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 class AgentStreams(NamedTuple):

@@ -7,14 +7,11 @@ its own random stream, so it runs the same in the engine (batched) and in an age
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
 from agents.observation import cell_centres, inside_area, other_uav_counts
+from core.arrays import FloatArray, IntArray
 from core.config import Scenario
 from core.kinematics import HOVER, N_ACTIONS, action_vectors, clip_to_area
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 def random_actions(rngs: list[np.random.Generator]) -> IntArray:

@@ -30,7 +30,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from cloud.network import QNetwork, weights_payload
 from cloud.replay import ReplayMemory
@@ -38,8 +38,6 @@ from core.config import Learning
 
 CHECKPOINT_FORMAT = "uavmec.learner/1"
 
-FloatArray = NDArray[np.float32]
-IntArray = NDArray[np.int64]
 
 
 class CheckpointError(RuntimeError):

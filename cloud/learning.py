@@ -13,10 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cloud.learner import Learner
+from core.arrays import FloatArray
 from core.config import Scenario
 from core.streams import Stream, rng, torch_seed
-
-FloatArray = NDArray[np.float64]
 
 
 def make_learner(scn: Scenario, load_model: Path | None) -> Learner:

@@ -11,25 +11,24 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike, NDArray
 
+from core.arrays import Float32Array, IntArray
 from core.qnet import N_ACTIONS
 
 REPLAY_FORMAT = "uavmec.replay/1"
 
-FloatArray = NDArray[np.float32]
-IntArray = NDArray[np.int64]
 
 
 
 class Batch(NamedTuple):
     """A uniform minibatch of B transitions (o_i, j_i, rew_i, o'_i)."""
 
-    obs: FloatArray
+    obs: Float32Array
     """(B, R, R) float32, o_i (already scaled by 1/Phi_u)."""
     actions: IntArray
     """(B,) int64, j_i."""
-    rewards: FloatArray
+    rewards: Float32Array
     """(B,) float32, rew_i (bits / reward_scale_bits)."""
-    next_obs: FloatArray
+    next_obs: Float32Array
     """(B, R, R) float32, o'_i."""
     positions: IntArray
     """(B,) int64 slots in the sample ring (for debugging and tests)."""
@@ -135,11 +134,11 @@ class ReplayMemory:
         if not np.array_equal(self.frame_ids[ids % self.frame_capacity], ids):
             raise ValueError(f"{what}: frame id no longer stored (overwritten in the frame ring)")
 
-    def frame(self, frame_id: int) -> FloatArray:
+    def frame(self, frame_id: int) -> Float32Array:
         """A stored frame (R, R), by id (a view; do not modify)."""
         ids = np.asarray([frame_id], dtype=np.int64)
         self._check_live(ids, "frame")
-        out: FloatArray = self.frames[frame_id % self.frame_capacity]
+        out: Float32Array = self.frames[frame_id % self.frame_capacity]
         return out
 
     # -- samples -------------------------------------------------------------------------------

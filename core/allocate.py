@@ -10,11 +10,11 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from core.arrays import FloatArray
 from core.config import Scenario
 from core.edge import QueueStep, serve
 from core.lyapunov import ALLOCATORS, SlotAllocation
 
-FloatArray = NDArray[np.float64]
 Allocate = Callable[[FloatArray, FloatArray], SlotAllocation]
 """(Q, Gamma) -> SlotAllocation for the slot."""
 

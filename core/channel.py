@@ -7,11 +7,9 @@ edge queue (agents) both call it.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from core.arrays import FloatArray
 from core.config import Radio
-
-FloatArray = NDArray[np.float64]
 
 
 def cloud_distance_m(uav_xy: FloatArray, radio: Radio) -> FloatArray:

@@ -11,13 +11,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
+from core.arrays import FloatArray, IntArray
 from core.channel import offload_bits
 from core.config import Compute, Radio
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 def process_bits(f_hz: FloatArray, compute: Compute, slot_s: float) -> FloatArray:

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from core.arrays import FloatArray
 from core.config import Area
-
-FloatArray = NDArray[np.float64]
 
 N_ACTIONS = 9
 HOVER = 8

@@ -62,11 +62,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import lambertw
 
+from core.arrays import FloatArray
 from core.channel import offload_bits
 from core.config import Compute, Lyapunov, Radio
 from core.edge import compute_power_w, process_bits
-
-FloatArray = NDArray[np.float64]
 
 # The paper's defaults (frozen, so shared safely as argument defaults).
 DEFAULT_COMPUTE = Compute()

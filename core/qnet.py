@@ -22,14 +22,13 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 
+from core.arrays import Float32Array, IntArray
 from core.config import Learning
 from core.kinematics import N_ACTIONS
 
-FloatArray = NDArray[np.float32]
 RAW_FORMAT = "uavmec.qnet.f32le/1"
 """Weight payload of broadcasts: every parameter in state_dict order (conv1.weight, conv1.bias, ...,
 fc2.bias) as float32 little-endian, concatenated: no pickling, so it is fast and safe to receive."""
-IntArray = NDArray[np.int64]
 
 
 def conv_out(size: int, kernel: int, stride: int) -> int:
@@ -176,7 +175,7 @@ class Decision(NamedTuple):
 
     actions: IntArray
     """(K,) int64 action indices into Psi."""
-    q_values: FloatArray
+    q_values: Float32Array
     """(K, A) float32 Q-values the greedy choice used."""
     epsilon: float
     """eps_x(t_p) used for this step."""
@@ -204,7 +203,7 @@ class Policy:
             raise ValueError(f"observations must be (K, {g}, {g}) or (K, 1, {g}, {g}), got {arr.shape}")
         return arr
 
-    def q_values(self, obs: ArrayLike) -> FloatArray:
+    def q_values(self, obs: ArrayLike) -> Float32Array:
         """Q(o_k, .; theta) for (K, grid, grid) float32 observations -> (K, A) float32 (batch-independent)."""
         return self.net(self._as_batch(obs))
 

@@ -12,9 +12,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from core.arrays import FloatArray
 from core.config import ENVIRONMENTS, Area, Terrain
-
-FloatArray = NDArray[np.float64]
 
 
 def los_probability(theta_deg: FloatArray, a_env: float, b_env: float) -> FloatArray:

@@ -32,13 +32,13 @@ from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple, cast
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from core.arrays import FloatArray
 from core.config import Area, Scenario
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
 
-FloatArray = NDArray[np.float64]
 AutopilotFlavour = Literal["generic", "px4", "ardupilot"]
 
 _AUTOPILOT: dict[str, tuple[int, int]] = {

@@ -12,11 +12,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import poisson
 
+from core.arrays import FloatArray, IntArray
 from core.config import Area, Sensors
 from twin.spatial import SpatialIndex
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 class SensorField(NamedTuple):

@@ -12,15 +12,13 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from core.arrays import FloatArray, IntArray
 from core.channel import channel_gain, cloud_distance_m, draw_fading
 from core.config import Scenario
 from core.kinematics import start_positions
 from core.streams import Stream, rng
 from core.terrain import TerrainMap, altitude_at, make_terrain
 from twin import sensors as sn
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 class WorldStatic(NamedTuple):

@@ -15,11 +15,10 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from core.arrays import FloatArray
 from core.books import Books
 from core.choices import LEARNED_POLICIES, AllocatorName, PolicyName
 from core.config import Scenario
-
-FloatArray = NDArray[np.float64]
 
 
 class _Alloc(Protocol):

@@ -12,15 +12,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
 from core.allocate import allocate_and_serve, allocator_for
+from core.arrays import FloatArray, IntArray
 from core.channel import channel_gain, cloud_distance_m
 from core.config import Scenario
 from core.streams import Stream, rng
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 
 class Trace(NamedTuple):
