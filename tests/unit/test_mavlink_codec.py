@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
+from protocol.mavlink.__main__ import main as genkey_main
 
 ORIGIN = pm.GeoOrigin(22.3364, 114.2655, 12.0)
 
@@ -272,9 +273,9 @@ def test_key_files(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         pm.enable_signing(pm.new_mavlink(1, 1), b"short")
     assert pm.key_from_passphrase("secret") == hashlib.sha256(b"secret").digest()
-    assert pm.main(["genkey", str(tmp_path / "cli.key")]) == 0
+    assert genkey_main(["genkey", str(tmp_path / "cli.key")]) == 0
     assert len(pm.load_key(tmp_path / "cli.key")) == 32
-    assert pm.main(["genkey", str(tmp_path / "mavproxy.key"), "--passphrase", "secret"]) == 0
+    assert genkey_main(["genkey", str(tmp_path / "mavproxy.key"), "--passphrase", "secret"]) == 0
     assert pm.load_key(tmp_path / "mavproxy.key") == pm.key_from_passphrase("secret")  # MAVProxy's `signing setup`
     assert stat.S_IMODE((tmp_path / "mavproxy.key").stat().st_mode) == 0o600
 
