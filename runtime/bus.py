@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import socket
 import threading
 import time
-from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, TypeVar
@@ -24,6 +24,7 @@ import zenoh.shm
 from protocol.codec import ProtocolError, decode, encode
 from protocol.keys import Keys
 from protocol.messages import Message
+from runtime.rejects import Rejects
 
 log = logging.getLogger("uavmec.bus")
 SHM_MIN_BYTES = 1 << 20
@@ -93,9 +94,9 @@ class Bus:
         self.service = service
         self.session = zenoh.open(endpoints.config())
         self.inbox: queue.Queue[Inbound] = queue.Queue(maxsize=inbox_size)
-        self.rejected: Counter[str] = Counter()
+        self.rejects = Rejects(service, log)
+        self.rejected = self.rejects.counts
         self.dropped = 0
-        self._logged: set[str] = set()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._shm: Any = None
         self._subscribers: list[Any] = []
@@ -146,6 +147,8 @@ class Bus:
         pub.put(payload)
 
     def _shm_buffer(self, n: int) -> Any:
+        if self._shm is None and os.environ.get("UAVMEC_SHM", "on").lower() in ("0", "off", "no", "false"):
+            self._shm = False  # e.g. in containers: each has its own /dev/shm, and the pool is locked memory
         if self._shm is None:
             try:
                 self._shm = zenoh.shm.ShmProvider.default_backend(SHM_POOL_BYTES)
@@ -188,10 +191,7 @@ class Bus:
 
     def reject(self, kind: str, detail: str) -> None:
         """Count a rejected input; the first of each kind is logged."""
-        self.rejected[kind] += 1
-        if kind not in self._logged:
-            self._logged.add(kind)
-            log.warning("%s rejected an input (%s): %s", self.service, kind, detail)
+        self.rejects.add(kind, detail)
 
     # -- liveliness ------------------------------------------------------------------------------
     def announce(self, service: str | None = None) -> None:
