@@ -37,8 +37,8 @@ from typing import NamedTuple, cast
 
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
+from protocol.mavlink.addresses import Address, split_udp_spec
 
-Address = tuple[str, int]
 _MAX_DATAGRAM = 65535
 
 
@@ -53,17 +53,8 @@ def parse_link_address(spec: str | Address) -> LinkAddress:
     """`(HOST, PORT)`, "HOST:PORT", "udpout:HOST:PORT", "udp:HOST:PORT" (send) or "udpin:HOST:PORT" (listen)."""
     if isinstance(spec, tuple):
         return LinkAddress((str(spec[0]), int(spec[1])), None)
-    listen = spec.startswith("udpin:")
-    s = spec
-    for prefix in ("udpin:", "udpout:", "udp:"):
-        if s.startswith(prefix):
-            s = s[len(prefix):]
-            break
-    host, sep, port = s.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ValueError(f"expected [udpout:|udpin:]HOST:PORT, got {spec!r}")
-    addr = (host, int(port))
-    return LinkAddress(None, addr) if listen else LinkAddress(addr, None)
+    prefix, addr = split_udp_spec(spec)
+    return LinkAddress(None, addr) if prefix == "udpin:" else LinkAddress(addr, None)
 
 
 class FlightControllerLink:

@@ -47,7 +47,7 @@ from runtime.mailbox import Mailbox, Routes
 from runtime.service import ServiceError, ServiceOptions, publish_health, serve_meta
 from twin import world as w
 from twin.ledger import QueueLedger
-from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
+from twin.mavlink_bridge import TwinMavlink, TwinMavlinkOptions
 
 log = logging.getLogger("uavmec.twin")
 MAP_CELL_M = 10.0

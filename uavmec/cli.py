@@ -136,7 +136,7 @@ def _service_setup(*, torch: bool = True) -> None:
 
 
 def cmd_twin(args: argparse.Namespace) -> int:
-    from twin.mavlink_endpoint import TwinMavlinkOptions
+    from twin.mavlink_bridge import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
 
     _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds

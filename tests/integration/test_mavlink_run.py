@@ -317,7 +317,7 @@ def test_twin_flight_step_over_udp() -> None:
     """The twin's side alone, in-process over real UDP: one agent on MAVLink, one without, one gone."""
     from agents.mavlink_link import FlightControllerLink
     from core.config import Scenario
-    from twin.mavlink_endpoint import TwinMavlink, TwinMavlinkOptions
+    from twin.mavlink_bridge import TwinMavlink, TwinMavlinkOptions
 
     scn = Scenario().with_(fleet={"count": 3})
     start = np.array([[100.0, 100.0], [200.0, 100.0], [300.0, 100.0]])
