@@ -70,6 +70,9 @@ def test_up_lockstep_agrees_with_sim(tmp_path: Path) -> None:
     _same_run(tmp_path / "sim", tmp_path / "up")
     summary = json.loads((tmp_path / "up" / "summary.json").read_text())
     assert summary["rejected_inputs"] == {}, summary["rejected_inputs"]
+    # Every service reports its bus's drops (lock-step publishers block, so none are dropped).
+    services = {"cloud", "twin", *(f"agent-{k}" for k in range(UAVS))}
+    assert summary["bus_dropped"] == dict.fromkeys(sorted(services), 0), summary["bus_dropped"]
     assert summary["train_steps"] == json.loads((tmp_path / "sim" / "summary.json").read_text())["train_steps"] > 0
 
 
