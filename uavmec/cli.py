@@ -1,4 +1,8 @@
-"""`uavmec` command line: thin shells over the library (ARCHITECTURE.md §4.6)."""
+"""uavmec: a digital twin of UAV base stations as flying edge servers (after Wan, Lu, Fan, Letaief).
+
+Each command is a thin shell over the library (docs/ARCHITECTURE.md §4.6); the model, equation by
+equation with its parameters and their sources, is docs/MODEL.md.
+"""
 
 from __future__ import annotations
 
