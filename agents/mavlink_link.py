@@ -15,7 +15,14 @@ The socket is non-blocking, and garbage never raises (`bad_packets`). Addresses:
 `"udpout:HOST:PORT"` / `"HOST:PORT"` / `(HOST, PORT)` sends to the controller (the twin's vehicles
 listen like an autopilot's udpin; so do ArduPilot SITL's and mavlink-router's ports); `"udpin:HOST:PORT"`
 listens there and replies to whoever sends vehicle k's autopilot messages (PX4 SITL's onboard link
-sends to 14540 + instance).
+sends to 14540 + instance); `"tcp:HOST:PORT"` connects to a TCP server (ArduPilot SITL's SERIAL0 on
+5760 + 10 * instance, mavlink-router's TCP port), retrying until it answers; a TCP link that closes
+stays closed (`link_lost`).
+
+A real autopilot is brought up by `agents.autopilot.AutopilotSupervisor`: while it is not flying guided, or
+after it stopped (a link drop, a mode change, a failsafe), `setpoints_enabled` is off and `goto` only
+records the target. `frame_offset_ned` maps between the area frame and the autopilot's EKF frame when
+its origin is not the area's corner (positions and setpoints shift by it; zero for the twin's).
 
 Pointed at a real autopilot nothing else changes, but a real one also wants, before setpoints move it:
 a GPS/EKF origin (local NED is relative to the EKF origin, not our area corner: set it with
@@ -27,6 +34,7 @@ COMMAND_LONGs; the simulated controller is already armed and guided and just ACK
 
 from __future__ import annotations
 
+import errno
 import math
 import socket
 import threading
@@ -38,21 +46,33 @@ from typing import NamedTuple, cast
 from protocol import mavlink as pm
 from protocol.mavlink import mavlink2
 from protocol.mavlink.addresses import Address, split_udp_spec
+from protocol.mavlink.autopilot import StreamDecoder
 
 _MAX_DATAGRAM = 65535
 
 
 class LinkAddress(NamedTuple):
-    """Where the controller is: `send_to` (udpout) or `listen_on` (udpin), exactly one set."""
+    """Where the controller is: `send_to` (udpout) or `listen_on` (udpin), exactly one set; `tcp`: send_to
+    is a TCP server."""
 
     send_to: Address | None
     listen_on: Address | None
+    tcp: bool = False
+
+
+TCP_PREFIX = "tcp:"
+TCP_RETRY_S = 1.0
+"""How often a TCP link that is not connected yet tries again."""
 
 
 def parse_link_address(spec: str | Address) -> LinkAddress:
-    """`(HOST, PORT)`, "HOST:PORT", "udpout:HOST:PORT", "udp:HOST:PORT" (send) or "udpin:HOST:PORT" (listen)."""
+    """`(HOST, PORT)`, "HOST:PORT", "udpout:HOST:PORT", "udp:HOST:PORT" (send), "udpin:HOST:PORT" (listen)
+    or "tcp:HOST:PORT" (connect)."""
     if isinstance(spec, tuple):
         return LinkAddress((str(spec[0]), int(spec[1])), None)
+    if spec.startswith(TCP_PREFIX):
+        _, addr = split_udp_spec(spec[len(TCP_PREFIX):])
+        return LinkAddress(addr, None, tcp=True)
     prefix, addr = split_udp_spec(spec)
     return LinkAddress(None, addr) if prefix == "udpin:" else LinkAddress(addr, None)
 
@@ -86,15 +106,34 @@ class FlightControllerLink:
             pm.enable_signing(self.mav, signing_key, link_id=link_id)
         addr = parse_link_address(fc_address)
         self._fc: Address | None = addr.send_to
+        self.tcp = addr.tcp
+        self._stream = StreamDecoder(self.mav) if addr.tcp else None
+        self.tcp_connected = False
+        self.link_lost: str | None = None
+        """why a TCP link closed (None while it is open or not yet connected)."""
+        self._next_connect_s = -math.inf
+        self._bind = bind
         loopback = addr.send_to is not None and addr.send_to[0] in ("127.0.0.1", "localhost")
         local = addr.listen_on or bind or ("127.0.0.1" if loopback else "0.0.0.0", 0)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM if addr.tcp else socket.SOCK_DGRAM)
         try:
             self.sock.setblocking(False)
-            self.sock.bind(local)
+            if not addr.tcp:
+                self.sock.bind(local)
         except BaseException:
             self.sock.close()
             raise
+        self.setpoints_enabled = True
+        """off while a real autopilot is not flying guided (see `agents.autopilot`): `goto` only records."""
+        self.feed_forward = True
+        """send the velocity feed-forward (the twin's controller); off: position-only targets, the autopilot
+        shapes the velocity itself at the speed set by MAV_CMD_DO_CHANGE_SPEED."""
+        self.frame_offset_ned = (0.0, 0.0, 0.0)
+        """the area-frame NED of the autopilot's local origin: area = local + offset."""
+        self.listeners: list[Callable[[pm.MAVLinkMessage, float], None]] = []
+        """called with each message of our autopilot (under the link's lock)."""
+        self.on_tick: list[Callable[[float], None]] = []
+        """called at the end of each `tick` with its time (under the link's lock)."""
         self._lock = threading.RLock()
         self._target: tuple[float, float, float] | None = None
         self._next_setpoint_s = math.inf
@@ -132,9 +171,12 @@ class FlightControllerLink:
 
     @property
     def position_m(self) -> tuple[float, float, float] | None:
-        """(x_m, y_m, alt_m) from the latest LOCAL_POSITION_NED, None before any."""
+        """(x_m, y_m, alt_m) in the area frame from the latest LOCAL_POSITION_NED, None before any."""
         lp = self.local_position
-        return None if lp is None else lp.ground_m
+        if lp is None:
+            return None
+        on, oe, od = self.frame_offset_ned
+        return pm.ned_to_ground(lp.north_m + on, lp.east_m + oe, lp.down_m + od)
 
     @property
     def target_m(self) -> tuple[float, float, float] | None:
@@ -167,15 +209,57 @@ class FlightControllerLink:
 
     # ---- out ---------------------------------------------------------------------------
 
+    def send(self, msg: pm.MAVLinkMessage) -> bool:
+        """Send one message to the autopilot now (False when there is nowhere to send it yet)."""
+        with self._lock:
+            return self._send(msg)
+
     def _send(self, msg: pm.MAVLinkMessage) -> bool:
         if self._fc is None:
             return False
+        if self.tcp:
+            return self._send_tcp(pm.encode(self.mav, msg))
         try:
             self.sock.sendto(pm.encode(self.mav, msg), self._fc)
             return True
         except OSError:
             self.send_errors += 1
             return False
+
+    def _send_tcp(self, data: bytes) -> bool:
+        if not self.tcp_connected:
+            return False
+        try:
+            self.sock.sendall(data)  # small packets; a full send buffer raises instead of blocking
+            return True
+        except (BlockingIOError, InterruptedError):
+            self.send_errors += 1
+            return False
+        except OSError as err:
+            self._tcp_lost(f"send failed: {err}")
+            return False
+
+    def _tcp_lost(self, why: str) -> None:
+        if self.tcp_connected:
+            self.tcp_connected = False
+            self.link_lost = why
+            self.send_errors += 1
+
+    def _tcp_connect(self, now: float) -> None:
+        """Not connected yet (never after a loss): try again every TCP_RETRY_S, without blocking."""
+        if self.tcp_connected or self.link_lost is not None or now < self._next_connect_s or self._fc is None:
+            return
+        self._next_connect_s = now + TCP_RETRY_S
+        err = self.sock.connect_ex(self._fc)
+        if err in (0, errno.EISCONN):  # connected (EISCONN: an earlier in-progress connect finished)
+            self.tcp_connected = True
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            return
+        if err in (errno.EINPROGRESS, errno.EALREADY, errno.EWOULDBLOCK):  # ask again on the next try
+            return
+        self.sock.close()  # refused: a fresh socket for the next try
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setblocking(False)
 
     def feed_forward_m_s(self, now_s: float | None = None) -> tuple[float, float, float]:
         """Velocity feed-forward (v_north, v_east, v_down) toward the target from the latest position.
@@ -199,11 +283,19 @@ class FlightControllerLink:
 
     def _send_setpoint(self, now: float) -> None:
         t = self._target
-        if t is None:
+        if t is None or not self.setpoints_enabled:
             return
-        vn, ve, vd = self.feed_forward_m_s(now)
         n, e, d = pm.ground_to_ned(*t)
-        msg = pm.setpoint_local_ned(self.sysid, pm.COMP_AUTOPILOT, n, e, d, vn, ve, vd, time_boot_ms=self._boot_ms(now))
+        on, oe, od = self.frame_offset_ned
+        n, e, d = n - on, e - oe, d - od
+        if self.feed_forward:
+            vn, ve, vd = self.feed_forward_m_s(now)
+            mask = pm.TYPE_MASK_POSITION_VELOCITY
+        else:
+            vn = ve = vd = 0.0
+            mask = pm.TYPE_MASK_POSITION
+        msg = pm.setpoint_local_ned(self.sysid, pm.COMP_AUTOPILOT, n, e, d, vn, ve, vd,
+                                    time_boot_ms=self._boot_ms(now), type_mask=mask)
         if self._send(msg):
             self.setpoints_sent += 1
 
@@ -243,6 +335,8 @@ class FlightControllerLink:
     # ---- in ----------------------------------------------------------------------------
 
     def _receive(self, now: float) -> int:
+        if self.tcp:
+            return self._receive_tcp(now)
         n = 0
         while True:
             try:
@@ -269,6 +363,34 @@ class FlightControllerLink:
             if ours and self._fc is None:
                 self._fc = (str(addr[0]), int(addr[1]))  # udpin: answer the autopilot we heard
 
+    def _receive_tcp(self, now: float) -> int:
+        self._tcp_connect(now)
+        if not self.tcp_connected or self._stream is None:
+            return 0
+        n = 0
+        while True:
+            try:
+                data = self.sock.recv(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return n
+            except OSError as err:
+                self._tcp_lost(f"receive failed: {err}")
+                return n
+            if not data:
+                self._tcp_lost("the autopilot closed the TCP connection")
+                return n
+            n += 1
+            self._take_all(self._stream.feed(data), now)
+
+    def _take_all(self, dec: pm.Decoded, now: float) -> None:
+        self.bad_packets += dec.bad
+        self.rejected_signature += dec.rejected_signature
+        for msg in dec.messages:
+            if pm.source(msg) != (self.sysid, pm.COMP_AUTOPILOT):
+                continue
+            self.messages_in += 1
+            self._take(msg, now)
+
     def _take(self, msg: pm.MAVLinkMessage, now: float) -> None:
         t = pm.msg_type(msg)
         if t == "LOCAL_POSITION_NED":
@@ -292,6 +414,8 @@ class FlightControllerLink:
         elif t == "COMMAND_ACK":
             ack = cast(mavlink2.MAVLink_command_ack_message, msg)
             self.acks[int(ack.command)] = int(ack.result)
+        for listener in self.listeners:
+            listener(msg, now)
 
     def tick(self, now_s: float | None = None) -> None:
         """Read all waiting telemetry; re-send the setpoint and the HEARTBEAT when due. Never blocks."""
@@ -304,6 +428,8 @@ class FlightControllerLink:
             if self._target is not None and now >= self._next_setpoint_s:
                 self._send_setpoint(now)
                 self._next_setpoint_s = now + self.setpoint_period_s
+            for hook in self.on_tick:
+                hook(now)
 
     def wait_for(self, predicate: Callable[[FlightControllerLink], bool], timeout_s: float,
                  poll_s: float = 0.01) -> bool:

@@ -21,6 +21,14 @@ at 4 Hz with its own HEARTBEAT at 1 Hz while reading the controller's telemetry.
 planned from the twin's shared picture of the UAV positions (the square, which is what makes lock-step
 runs identical to `uavmec sim`); the controller's LOCAL_POSITION_NED is checked against it at every
 path step (`fc_position_off` counts steps where they differ by more than 1 m).
+
+A real autopilot (`--bring-up`, implied by a `tcp:` address) is brought up before the agent joins the run
+(`agents.autopilot`: heartbeat, streams, EKF origin at the area's georeference, guided, arm, takeoff to
+its region's altitude, the path speed); at the run's end it lands and disarms. A vehicle that stops
+flying guided (link lost, mode changed by someone else, failsafe, not ArduPilot or PX4) is held: the agent
+sends it nothing more and leaves the run at the next path step like a crashed agent (its UAV covers
+nothing; the twin keeps its queue), having logged why once. One that refuses to arm or take off longer
+than the bring-up's timeouts fails the agent with the autopilot's reason.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from agents.autopilot import AutopilotSupervisor, BringUpOptions, Phase
 from agents.mavlink_link import FlightControllerLink
 from agents.pilot import Choice, agent_streams, decide, observation_of
 from core.choices import PolicyName
@@ -81,6 +90,13 @@ class AgentMavlinkOptions:
     """MAVLink 2 signing key file: sign setpoints, verify telemetry."""
     setpoint_rate_hz: float = 4.0
     """re-sending rate of the active setpoint between path steps (>= 2 Hz)."""
+    bring_up: bool = False
+    """the controller is a real autopilot (ArduPilot, PX4): bring it up and land it (always for tcp:)."""
+    bring_up_options: BringUpOptions | None = None
+
+    @property
+    def brings_up(self) -> bool:
+        return self.bring_up or (self.fc is not None and self.fc.startswith("tcp:"))
 
 
 def terrain_of(scn: Scenario) -> TerrainMap:
@@ -109,7 +125,7 @@ class Agent:
     """Agent k's state and loop."""
 
     def __init__(self, uav_id: int, scn: Scenario, meta: RunMeta, opts: ServiceOptions, bus: Bus,
-                 link: FlightControllerLink | None = None) -> None:
+                 link: FlightControllerLink | None = None, autopilot: AutopilotSupervisor | None = None) -> None:
         if not 0 <= uav_id < scn.fleet.count:
             raise ValueError(f"agent id {uav_id} is outside this run's UAVs 0..{scn.fleet.count - 1}")
         self.uav_id, self.scn, self.meta, self.opts, self.bus = uav_id, scn, meta, opts, bus
@@ -138,6 +154,7 @@ class Agent:
         self.mail.on_message = self.on_message
         self.action = HOVER
         self.link = link
+        self.autopilot = autopilot
         self.terrain = terrain_of(scn) if link is not None else None
         self.fc_position_off = 0
         self.fc_position_error_m = 0.0
@@ -306,6 +323,15 @@ class Agent:
         alt = float(altitude_at(self.terrain, target[None])[0])
         self.link.goto(float(target[0]), float(target[1]), alt)
 
+    def vehicle_held(self) -> bool:
+        """Whether a real autopilot stopped flying guided for us (logged once by its bring-up)."""
+        ap = self.autopilot
+        if ap is None or ap.bringup.phase not in (Phase.HOLDING, Phase.FAILED):
+            return False
+        log.warning("agent %d leaves the run like a crashed agent (its UAV covers nothing): %s", self.uav_id,
+                    ap.bringup.reason)
+        return True
+
     def counters(self, slot: int) -> dict[str, int]:
         c = {"slot": slot, "fallbacks": self.fallbacks}
         if self.link is not None:
@@ -392,6 +418,8 @@ class Agent:
             self.serve_slot(slot)
             slot += 1
         while slot < self.meta.slots:
+            if self.vehicle_held():
+                return  # like a crashed agent: no token, no telemetry; the twin keeps the queue
             if not self.path_step(step):
                 break
             for _ in range(min(sps, self.meta.slots - slot)):
@@ -427,13 +455,19 @@ def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavli
     meta = fetch_meta(bus, opts.join_timeout_s)
     scn = scenario_of(meta)
     link = open_link(uav_id, scn, mavlink) if mavlink is not None and mavlink.fc else None
+    autopilot = None
     try:
         if link is not None:
+            assert mavlink is not None
+            if mavlink.brings_up:
+                autopilot = bring_up(uav_id, scn, link, mavlink)
             link.tick()  # the first HEARTBEAT leaves before the liveliness token: the twin knows we fly by MAVLink
             link.start()
-            log.info("agent %d: flight controller %s (system %d) from %s%s", uav_id, mavlink.fc if mavlink else "",
+            log.info("agent %d: flight controller %s (system %d) from %s%s", uav_id, mavlink.fc,
                      link.sysid, link.local_address, ", signed" if link.mav.signing.sign_outgoing else "")
-        agent = Agent(uav_id, scn, meta, opts, bus, link)
+            if autopilot is not None:
+                fly_or_fail(uav_id, autopilot)
+        agent = Agent(uav_id, scn, meta, opts, bus, link, autopilot)
         # Before the liveliness token: in a fresh run the twin waits for every token, so this is slot 0.
         start = agent.take_handover()
         bus.announce(agent_service(uav_id))
@@ -444,6 +478,39 @@ def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavli
         t0 = time.monotonic()
         agent.run(start)
         log.info("agent %d done in %.1f s", uav_id, time.monotonic() - t0)
+        if autopilot is not None and autopilot.flying:
+            landed = autopilot.finish()
+            log.info("agent %d: vehicle %s", uav_id, "landed and disarmed" if landed else
+                     f"not landed: {autopilot.bringup.reason}")
     finally:
         if link is not None:
             link.close()
+
+
+def bring_up(uav_id: int, scn: Scenario, link: FlightControllerLink, mavlink: AgentMavlinkOptions
+             ) -> AutopilotSupervisor:
+    """Attach the bring-up of a real autopilot to agent k's link: the EKF origin at the area's
+    georeference, takeoff to the optimal altitude of the region under the vehicle."""
+    terrain = terrain_of(scn)
+
+    def takeoff_alt() -> float:
+        pos = link.position_m
+        xy = np.array([[pos[0], pos[1]]]) if pos is not None else np.zeros((1, 2))
+        return float(altitude_at(terrain, xy)[0])
+
+    return AutopilotSupervisor(link, pm.GeoOrigin.from_area(scn.area), takeoff_alt, mavlink.bring_up_options,
+                               on_line=lambda line: log.warning("agent %d: %s", uav_id, line)).attach()
+
+
+def fly_or_fail(uav_id: int, autopilot: AutopilotSupervisor) -> None:
+    """Wait until the vehicle flies guided. A refusal past the timeouts fails the agent with the autopilot's
+    reason; a vehicle held (not ArduPilot or PX4, a link drop, someone else's mode) lets it join and leave."""
+    t0 = time.monotonic()
+    if autopilot.wait_flying():
+        b = autopilot.bringup
+        log.info("agent %d: vehicle flying guided %.1f s after its first heartbeat (armed after %.1f s)", uav_id,
+                 time.monotonic() - t0, b.warm_up_s() or 0.0)
+        return
+    b = autopilot.bringup
+    if b.phase is Phase.FAILED or not b.done:
+        raise ServiceError(f"agent {uav_id}: {b.reason or 'vehicle not flying: ' + b.phase.value}")

@@ -173,7 +173,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from agents.service import AgentMavlinkOptions, serve_agent
 
     _service_setup(torch=False)
-    mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key)
+    mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key, bring_up=args.bring_up)
     opts, bus = _open_bus(args, f"agent-{args.id}")
     with bus:
         serve_agent(args.id, opts, bus, mavlink)
@@ -361,6 +361,9 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--fc", metavar="udpout:HOST:PORT",
                     help="the UAV's flight controller (the twin's vehicle port, a SITL or a real autopilot in "
                          "guided mode; udpin:HOST:PORT to listen instead): send setpoints over MAVLink 2")
+    ag.add_argument("--bring-up", action="store_true",
+                    help="--fc is a real autopilot (ArduPilot, PX4; implied by tcp:HOST:PORT, e.g. SITL's "
+                         "tcp:127.0.0.1:5760): set its EKF origin, arm it in guided, take off, land at the end")
     add_mavlink_key_arg(ag)
     ag.set_defaults(func=cmd_agent)
 
