@@ -18,7 +18,7 @@ Phases (`Phase`), in order:
    `retry_s` until the HEARTBEAT says armed in that mode. Refusals (COMMAND_ACK, STATUSTEXT such as
    "PreArm: Need Position Estimate": the EKF warming up) are logged once each; after `arm_timeout_s` the
    bring-up fails with one line naming the last reason the autopilot gave.
-4. TAKEOFF: home at the current position (MAV_CMD_DO_SET_HOME), MAV_CMD_NAV_TAKEOFF to the region's
+4. TAKEOFF: home on the ground under the vehicle (MAV_CMD_DO_SET_HOME), MAV_CMD_NAV_TAKEOFF to the region's
    altitude, until the vehicle is within `takeoff_tolerance` of it (PX4: a position setpoint up instead).
 5. SPEED: MAV_CMD_DO_CHANGE_SPEED to the path speed (8 m per 2.5 s = 3.2 m/s at the defaults).
 6. FLYING: setpoints allowed. Watched: the link (no HEARTBEAT for `link_timeout_s`), the mode (changed
@@ -370,11 +370,12 @@ class AutopilotBringUp:
         alt = self.takeoff_target_m or 0.0
         if self.ekf_origin is None and self._due("origin", now, 2.0):
             out.append(ap.request_message(s, mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN))
-        if not self.home_set and self._due("home", now, 2.0):
-            out.append(ap.set_home_command(s))
+        pos = self.position_m()
+        if not self.home_set and pos is not None and self._due("home", now, 2.0):
+            # home on the area's ground under the vehicle (not "here": that would put it in the air)
+            out.append(ap.set_home_command(s, pm.GeoOrigin(*pm.ned_to_geodetic(self.origin, pos[0], pos[1], 0.0))))
         if not self.is_px4 and self._due("takeoff", now, 3.0):
             out.append(ap.takeoff_command(s, alt))
-        pos = self.position_m()
         if pos is not None and pos[2] >= self.opt.takeoff_tolerance * alt:
             self._say(f"vehicle {self.sysid}: at {pos[2]:.1f} m after {now - self.t_phase:.1f} s of climb")
             self._enter(Phase.SPEED, now)
@@ -444,7 +445,8 @@ class AutopilotSupervisor:
     def attach(self) -> AutopilotSupervisor:
         lk = self.link
         lk.setpoints_enabled = False
-        lk.feed_forward = False  # the autopilot shapes its own velocity at the path speed
+        lk.feed_forward = False  # no taper: path steps are trajectories on the autopilot's clock
+        lk.trajectory = True
         lk.listeners.append(self.bringup.handle)
         lk.on_tick.append(self.on_tick)
         return self

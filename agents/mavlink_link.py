@@ -128,6 +128,13 @@ class FlightControllerLink:
         self.feed_forward = True
         """send the velocity feed-forward (the twin's controller); off: position-only targets, the autopilot
         shapes the velocity itself at the speed set by MAV_CMD_DO_CHANGE_SPEED."""
+        self.trajectory = False
+        """fly each path step as a trajectory on the autopilot's clock (`goto(..., duration_s=)`): the target
+        moves from the previous waypoint to the new one at constant speed over the step, with its velocity
+        as feed-forward (ArduCopter GUIDED position+velocity targets), so the vehicle is at the waypoint at
+        the step's end instead of chasing it. The altitude is a plain target (the autopilot's climb limits)."""
+        self._segment: tuple[tuple[float, float], tuple[float, float], float, float] | None = None
+        """(from xy, to xy, start on the autopilot's clock s, duration s) of the trajectory being flown."""
         self.frame_offset_ned = (0.0, 0.0, 0.0)
         """the area-frame NED of the autopilot's local origin: area = local + offset."""
         self.listeners: list[Callable[[pm.MAVLinkMessage, float], None]] = []
@@ -281,14 +288,36 @@ class FlightControllerLink:
         vd = -max(-self.vertical_speed_m_s, min(self.vertical_speed_m_s, climb / h))
         return vn, ve, vd
 
+    def autopilot_time_s(self) -> float | None:
+        """The autopilot's clock (time_boot_ms of its latest LOCAL_POSITION_NED), seconds; None before any."""
+        lp = self.local_position
+        return None if lp is None else lp.time_boot_ms / 1000.0
+
+    def _segment_point(self) -> tuple[float, float, float, float] | None:
+        """(x, y, v_north, v_east) of the trajectory now, None without one or without the autopilot's clock."""
+        seg, tb = self._segment, self.autopilot_time_s()
+        if seg is None or tb is None:
+            return None
+        (x0, y0), (x1, y1), t0, dur = seg
+        frac = min(max((tb - t0) / dur, 0.0), 1.0)
+        if frac >= 1.0:
+            return x1, y1, 0.0, 0.0
+        return x0 + (x1 - x0) * frac, y0 + (y1 - y0) * frac, (x1 - x0) / dur, (y1 - y0) / dur
+
     def _send_setpoint(self, now: float) -> None:
         t = self._target
         if t is None or not self.setpoints_enabled:
             return
         n, e, d = pm.ground_to_ned(*t)
         on, oe, od = self.frame_offset_ned
+        seg = self._segment_point() if self.trajectory else None
+        if seg is not None:
+            n, e = seg[0], seg[1]
         n, e, d = n - on, e - oe, d - od
-        if self.feed_forward:
+        if seg is not None:
+            vn, ve, vd = seg[2], seg[3], 0.0
+            mask = pm.TYPE_MASK_POSITION_VELOCITY
+        elif self.feed_forward:
             vn, ve, vd = self.feed_forward_m_s(now)
             mask = pm.TYPE_MASK_POSITION_VELOCITY
         else:
@@ -299,10 +328,19 @@ class FlightControllerLink:
         if self._send(msg):
             self.setpoints_sent += 1
 
-    def goto(self, x_m: float, y_m: float, alt_m: float, now_s: float | None = None) -> None:
-        """Make (x_m, y_m, alt_m) the active target and send it now (a path step); `tick` keeps re-sending it."""
+    def goto(self, x_m: float, y_m: float, alt_m: float, now_s: float | None = None,
+             duration_s: float | None = None) -> None:
+        """Make (x_m, y_m, alt_m) the active target and send it now (a path step); `tick` keeps re-sending it.
+
+        With `trajectory` on and `duration_s` (the path step's length on the autopilot's clock), the target
+        moves there from the previous one (or the vehicle's position) over that time."""
         with self._lock:
             now = self._now(now_s)
+            start = self._target or self.position_m
+            tb = self.autopilot_time_s()
+            self._segment = None
+            if self.trajectory and duration_s is not None and duration_s > 0 and start is not None and tb is not None:
+                self._segment = ((start[0], start[1]), (float(x_m), float(y_m)), tb, float(duration_s))
             self._target = (float(x_m), float(y_m), float(alt_m))
             self._send_setpoint(now)
             self._next_setpoint_s = now + self.setpoint_period_s

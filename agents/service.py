@@ -159,6 +159,10 @@ class Agent:
         self.fc_position_off = 0
         self.fc_position_error_m = 0.0
         """largest horizontal distance seen between the controller's position and the twin's, m."""
+        self.step_end_s: float | None = None
+        """a real autopilot: when the path step being flown ends on the vehicle's clock."""
+        self.step_errors_m: list[float] = []
+        """a real autopilot: each path step's end position's horizontal distance from its waypoint, m."""
 
     # -- weights ---------------------------------------------------------------------------------
     def adopt_weights(self) -> None:
@@ -311,17 +315,34 @@ class Agent:
 
     def fly(self, here: np.ndarray, target: np.ndarray) -> None:
         """Check the controller's position against the twin's, then send the waypoint (before AgentAction,
-        so that a lock-step twin finds the setpoint there when the action arrives)."""
+        so that a lock-step twin finds the setpoint there when the action arrives).
+
+        With a real autopilot in a lock-step run the agent first waits for the previous path step's end on
+        the vehicle's own clock (SITL's --speedup sets how fast that is): the twin waits for every action,
+        so the simulated clock is held until each vehicle has flown its step."""
         assert self.link is not None and self.terrain is not None
+        step_s = self.scn.fleet.slots_per_step * self.scn.slot_s
+        if self.autopilot is not None and not self.opts.realtime and self.step_end_s is not None:
+            end = self.step_end_s
+            if not self.link.wait_for(lambda lk: (lk.autopilot_time_s() or 0.0) >= end or self.autopilot_stopped(),
+                                      self.opts.answer_timeout_s, poll_s=0.002):
+                log.warning("agent %d: the vehicle's clock did not reach the path step's end", self.uav_id)
         self.link.tick()
         pos = self.link.position_m
         if pos is not None:
             err = float(np.hypot(pos[0] - here[0], pos[1] - here[1]))
             self.fc_position_error_m = max(self.fc_position_error_m, err)
+            if self.step_end_s is not None:
+                self.step_errors_m.append(err)
             if err > POSITION_CHECK_M and not self.opts.realtime:
                 self.fc_position_off += 1
         alt = float(altitude_at(self.terrain, target[None])[0])
-        self.link.goto(float(target[0]), float(target[1]), alt)
+        self.link.goto(float(target[0]), float(target[1]), alt, duration_s=step_s)
+        t = self.link.autopilot_time_s()
+        self.step_end_s = None if t is None or self.autopilot is None else t + step_s
+
+    def autopilot_stopped(self) -> bool:
+        return self.autopilot is not None and self.autopilot.bringup.phase is not Phase.FLYING
 
     def vehicle_held(self) -> bool:
         """Whether a real autopilot stopped flying guided for us (logged once by its bring-up)."""
@@ -343,6 +364,10 @@ class Agent:
                       "mavlink_bad_packets": lk.bad_packets, "mavlink_rejected_signature": lk.rejected_signature,
                       "mavlink_send_errors": lk.send_errors, "fc_position_off": self.fc_position_off,
                       "fc_position_error_mm": round(1000 * self.fc_position_error_m)})
+            if self.step_errors_m:
+                e = np.array(self.step_errors_m)
+                c.update({"fc_step_errors": len(e), "fc_step_error_p50_mm": round(1000 * float(np.median(e))),
+                          "fc_step_error_p95_mm": round(1000 * float(np.percentile(e, 95)))})
         return c
 
     # -- one slot --------------------------------------------------------------------------------

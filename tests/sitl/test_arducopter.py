@@ -111,7 +111,7 @@ def test_one_vehicle_armed_and_flown_through_20_path_steps(tmp_path: Path) -> No
             planned = clip_to_area(planned + psi[a], scn.area)
             target_alt = float(altitude_at(terrain, planned[None])[0])
             t0 = _boot_s(link) or 0.0
-            link.goto(float(planned[0]), float(planned[1]), target_alt)
+            link.goto(float(planned[0]), float(planned[1]), target_alt, duration_s=step_s)
             assert _wait_autopilot_s(link, t0 + step_s, wall_limit_s=10 * step_s), "autopilot clock stopped"
             p = link.position_m
             assert p is not None

@@ -94,7 +94,9 @@ def test_full_bring_up_in_order() -> None:
     assert s.b.phase is Phase.TAKEOFF
     takeoff = [m for m in out if pm.msg_type(m) == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_NAV_TAKEOFF]
     assert takeoff and takeoff[0].param7 == pytest.approx(30.0)
-    assert mavlink2.MAV_CMD_DO_SET_HOME in s.commands(out)
+    home = next(m for m in out if pm.msg_type(m) == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_DO_SET_HOME)
+    lat, lon, alt = pm.ned_to_geodetic(ORIGIN, 100.0, 50.0, 0.0)
+    assert (home.param1, home.param5, home.param6, home.param7) == pytest.approx((0, lat, lon, alt))
     s.pos = (100.0, 50.0, 20.0)
     s.feed(hb(armed=True, mode=GUIDED))
     assert s.b.phase is Phase.TAKEOFF
@@ -340,3 +342,20 @@ def test_tcp_link_waits_for_the_server() -> None:
         for _ in range(3):
             link.tick()
         assert not link.tcp_connected and link.link_lost is None
+
+
+def test_trajectory_steps_on_the_autopilot_clock() -> None:
+    with FlightControllerLink(1, ("127.0.0.1", 9), speed_m_s=3.2) as link:
+        link.trajectory, link.feed_forward = True, False
+        link.local_position = pm.LocalPosition(10_000, 100.0, 50.0, -30.0, 0.0, 0.0, 0.0)
+        link.goto(108.0, 50.0, 30.0, duration_s=2.5)
+        assert link._segment_point() == pytest.approx((100.0, 50.0, 3.2, 0.0))
+        link.local_position = pm.LocalPosition(11_250, 104.0, 50.0, -30.0, 3.2, 0.0, 0.0)
+        assert link._segment_point() == pytest.approx((104.0, 50.0, 3.2, 0.0))
+        link.local_position = pm.LocalPosition(12_600, 107.9, 50.0, -30.0, 0.1, 0.0, 0.0)
+        assert link._segment_point() == pytest.approx((108.0, 50.0, 0.0, 0.0))
+        link.goto(108.0, 58.0, 30.0, duration_s=2.5)  # the next step starts at the last waypoint
+        assert link._segment_point() == pytest.approx((108.0, 50.0, 0.0, 3.2))
+        link.frame_offset_ned = (100.0, 0.0, 0.0)  # the autopilot's origin 100 m north of the area's corner
+        link.local_position = pm.LocalPosition(13_850, 8.0, 54.0, -30.0, 0.0, 3.2, 0.0)
+        assert link.position_m == pytest.approx((108.0, 54.0, 30.0))
