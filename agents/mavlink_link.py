@@ -262,7 +262,8 @@ class FlightControllerLink:
             self.tcp_connected = True
             self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             return
-        if err in (errno.EINPROGRESS, errno.EALREADY, errno.EWOULDBLOCK):  # ask again on the next try
+        if err in (errno.EINPROGRESS, errno.EALREADY, errno.EWOULDBLOCK):  # under way: ask again next tick
+            self._next_connect_s = now
             return
         self.sock.close()  # refused: a fresh socket for the next try
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)

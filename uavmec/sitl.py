@@ -9,18 +9,32 @@ or named by `UAVMEC_ARDUCOPTER_DEFAULTS`).
 Instance k (`-I k`) serves MAVLink on TCP 5760 + 10 k (SERIAL0, the agent's link) and 5762 + 10 k
 (SERIAL1, a ground station such as MAVProxy), and listens on every address: connect through 127.0.0.1.
 Its system id is k + 1 (`--sysid`), like the twin's vehicles.
+
+`python -m uavmec.sitl ARDUCOPTER UP-ARGS...` is `uavmec up` with one SITL vehicle per UAV
+(`up_with_sitl`).
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
+from core.arrays import FloatArray
+from core.config import Scenario
+from core.kinematics import start_positions
+from core.streams import Stream, rng
 from protocol import mavlink as pm
+
+if TYPE_CHECKING:
+    from uavmec.launcher import UpOptions
+
+log = logging.getLogger("uavmec.sitl")
 
 ENV_BINARY = "UAVMEC_ARDUCOPTER"
 ENV_DEFAULTS = "UAVMEC_ARDUCOPTER_DEFAULTS"
@@ -57,6 +71,8 @@ class SitlVehicle:
     speedup: float = 4.0
     defaults: Path | None = None
     extra_params: dict[str, float] = field(default_factory=dict)
+    base_port: int = BASE_PORT
+    """SITL's --base-port: instance k's SERIAL0 is base_port + 10 k."""
     proc: subprocess.Popen[bytes] | None = None
     started_s: float | None = None
 
@@ -66,11 +82,11 @@ class SitlVehicle:
 
     @property
     def agent_port(self) -> int:
-        return BASE_PORT + PORTS_PER_INSTANCE * self.instance
+        return self.base_port + PORTS_PER_INSTANCE * self.instance
 
     @property
     def gcs_port(self) -> int:
-        return BASE_PORT + 2 + PORTS_PER_INSTANCE * self.instance
+        return self.base_port + 2 + PORTS_PER_INSTANCE * self.instance
 
     @property
     def agent_address(self) -> str:
@@ -87,6 +103,8 @@ class SitlVehicle:
                "-I", str(self.instance), "--home", self.home, "--sysid", str(self.sysid)]
         if files:
             cmd += ["--defaults", ",".join(files)]
+        if self.base_port != BASE_PORT:  # SITL takes it as it is (no shift by -I): give this instance's
+            cmd += ["--base-port", str(self.agent_port)]
         return cmd
 
     def start(self) -> SitlVehicle:
@@ -128,3 +146,94 @@ class SitlVehicle:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def start_positions_of(scn: Scenario) -> FloatArray:
+    """The UAVs' start positions exactly as the twin draws them (its world's first state)."""
+    return start_positions(scn.fleet.count, scn.area, rng(scn.seed, Stream.STARTS))
+
+
+@dataclass
+class SitlFleet:
+    """K SITL vehicles, vehicle k at UAV k's start position, each in OUT/sitl/k (stopped by PID)."""
+
+    binary: Path
+    scn: Scenario
+    out: Path
+    speedup: float = 4.0
+    base_port: int = BASE_PORT
+    vehicles: list[SitlVehicle] = field(default_factory=list)
+
+    def start(self) -> SitlFleet:
+        origin = pm.GeoOrigin.from_area(self.scn.area)
+        try:
+            for k, (x, y) in enumerate(start_positions_of(self.scn)):
+                v = SitlVehicle(self.binary, k, home_of(origin, float(x), float(y)), self.out / "sitl" / str(k),
+                                speedup=self.speedup, base_port=self.base_port)
+                self.vehicles.append(v.start())
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def agent_args(self) -> tuple[tuple[str, ...], ...]:
+        """Agent k's `--fc`: its vehicle's SERIAL0 (TCP, brought up by the agent)."""
+        return tuple(("--fc", v.agent_address) for v in self.vehicles)
+
+    def gcs_ports(self) -> list[int]:
+        return [v.gcs_port for v in self.vehicles]
+
+    def stop(self) -> dict[int, int | None]:
+        return {v.instance: v.stop() for v in self.vehicles}
+
+    def __enter__(self) -> SitlFleet:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def up_with_sitl(scn: Scenario, opts: UpOptions, binary: Path, speedup: float = 4.0,
+                 base_port: int = BASE_PORT) -> dict[str, Any]:
+    """`uavmec up` with K ArduCopter SITL vehicles instead of the twin's simulated flight controllers:
+    agent k flies SITL instance k (brought up by the agent: EKF origin, guided, arm, takeoff, path speed;
+    lands at the end). The twin keeps its kinematic picture of the UAVs (vehicles start where the twin's
+    UAVs do and fly its waypoints as trajectories); lock-step runs wait for each vehicle's clock."""
+    from uavmec.launcher import up
+
+    t0 = time.monotonic()
+    with SitlFleet(binary, scn, opts.out, speedup, base_port) as fleet:
+        log.info("SITL: %d vehicles at --speedup %g; ground stations can attach to TCP %s", len(fleet.vehicles),
+                 speedup, ", ".join(str(p) for p in fleet.gcs_ports()))
+        summary = up(scn, replace(opts, mavlink=False, agent_args=fleet.agent_args()))
+        alive = [v.instance for v in fleet.vehicles if not v.running()]
+    summary["sitl"] = {"vehicles": len(fleet.vehicles), "speedup": speedup, "binary": str(binary),
+                       "exited_early": alive, "wall_s": round(time.monotonic() - t0, 1)}
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m uavmec.sitl ARDUCOPTER [--sitl-speedup S] UP-ARGS...: `uavmec up` flying SITL vehicles."""
+    import argparse
+
+    from uavmec.cli import build_parser, scenario_from_args
+    from uavmec.launcher import UpOptions, final_line
+    from uavmec.simulate import options_from_args
+
+    p = argparse.ArgumentParser(prog="python -m uavmec.sitl", description=main.__doc__)
+    p.add_argument("arducopter", type=Path, help="ArduPilot's build/sitl/bin/arducopter")
+    p.add_argument("--sitl-speedup", type=float, default=4.0, help="SITL's --speedup (default 4)")
+    ours, rest = p.parse_known_args(argv)
+    args = build_parser().parse_args(["up", *rest])
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
+                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
+                     answer_timeout_s=args.answer_timeout, checkpoint_every=args.checkpoint_every,
+                     weights_every=args.weights_every)
+    summary = up_with_sitl(scenario_from_args(args), opts, ours.arducopter, ours.sitl_speedup)
+    print(final_line(summary, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
