@@ -61,14 +61,31 @@ class Sensors(_Section):
     """The L ground sensors and their data (MODEL.md §1.4-1.6)."""
 
     count: int = _f(20000, "number of sensors L", lo=1)
-    rate_min_bits: float = _f(250.0, "lower end of the per-sensor mean rate lam_l ~ U[min, max], bits/slot", lo=0)
-    rate_max_bits: float = _f(300.0, "upper end of lam_l, bits/slot", lo=0)
+    rate_min_bits: float = _f(250.0, "lower end of the mean rate lam ~ U[min, max], bits per rate_unit", lo=0)
+    rate_max_bits: float = _f(300.0, "upper end of the mean rate, bits per rate_unit", lo=0)
+    rate_unit: Literal["slot", "second"] = _f(
+        "slot", "unit of rate_min_bits / rate_max_bits: slot (the paper), second (times tau per slot; authors' sim)")
+    rate_scope: Literal["sensor", "region"] = _f(
+        "sensor", "sensor: each sensor's mean drawn once; region: one mean per terrain region, shared by its "
+                  "sensors (authors' sim)")
+    rate_redraw_min: float = _f(1.0, "each slot a region's rate is U[redraw_min, redraw_max] x its mean "
+                                     "(1, 1: no redraw; authors' sim: 0.9, 1.2)", lo=0)
+    rate_redraw_max: float = _f(1.0, "upper end of the per-slot redraw factor", lo=0)
+    border_m: float = _f(0.0, "sensors are placed at least this far from the area's border (authors' sim: 10)", lo=0)
     arrival_cap_bits: int = _f(1000, "A_max: arrivals per slot are min(Poisson(lam_l), A_max)", lo=0)
     uplink_bps: float = _f(2000.0, "sensor-to-UAV rate; upload cap per slot B_l = uplink_bps * tau", lo=0)
 
     def _check(self) -> None:
         if self.rate_min_bits > self.rate_max_bits:
             raise ConfigError("Sensors.rate_min_bits", "must not exceed rate_max_bits")
+        if self.rate_redraw_min > self.rate_redraw_max:
+            raise ConfigError("Sensors.rate_redraw_min", "must not exceed rate_redraw_max")
+        if (self.rate_redraw_min, self.rate_redraw_max) != (1.0, 1.0) and self.rate_scope != "region":
+            raise ConfigError("Sensors.rate_redraw_min", "a per-slot redraw needs rate_scope = \"region\"")
+
+    def rate_per_slot(self, slot_s: float) -> float:
+        """Bits per slot of one unit of rate_min_bits / rate_max_bits."""
+        return slot_s if self.rate_unit == "second" else 1.0
 
 
 @dataclass(frozen=True)
@@ -79,6 +96,9 @@ class Fleet(_Section):
     coverage_radius_m: float = _f(60.0, "r_c: a sensor within this ground distance can upload", lo=0, lo_open=True)
     step_m: float = _f(8.0, "v: distance flown per path step (3.2 m/s at the defaults)", lo=0)
     slots_per_step: int = _f(5, "system slots per path step (tau_p = slots_per_step * tau)", lo=1)
+    motion: Literal["jump", "glide"] = _f(
+        "jump", "jump: the sensors see the path step's waypoint for all its slots (the paper); glide: the UAV "
+                "flies step_m / slots_per_step per slot towards it, coverage and d_k every slot (authors' sim)")
 
 
 @dataclass(frozen=True)
@@ -190,6 +210,18 @@ class Scenario(_Section):
     def _check(self) -> None:
         if self.fleet.count * self.radio.bw_floor > 1.0:
             raise ConfigError("radio.bw_floor", f"K x bw_floor = {self.fleet.count} x {self.radio.bw_floor} > 1")
+        if self.sensors.rate_scope == "region" and self.sensors.arrival_cap_bits < self.peak_rate_bits * 4 + 100:
+            # the lazy draw of a region's pending arrivals is one Poisson of their summed rates, exact only
+            # while the cap never binds; this margin (mean + 4 sd + ...) keeps P(cap binds) far below 1e-30
+            raise ConfigError("sensors.arrival_cap_bits", f"regional rates need a cap that never binds: "
+                              f"at least {self.peak_rate_bits * 4 + 100:g} bits for a peak rate of "
+                              f"{self.peak_rate_bits:g} bits/slot")
+
+    @property
+    def peak_rate_bits(self) -> float:
+        """The largest mean arrival of a sensor in one slot, bits."""
+        s = self.sensors
+        return s.rate_max_bits * s.rate_redraw_max * s.rate_per_slot(self.slot_s)
 
     @property
     def upload_cap_bits(self) -> float:

@@ -25,6 +25,7 @@ class Stream(IntEnum):
     LEARNER_INIT = 8  # network initialisation
     LEARNER_SAMPLING = 9  # replay minibatches
     POLICY = 10  # per UAV: random/greedy baselines' draws
+    RATES = 11  # regional rates redrawn each slot (the authors' profile)
 
 
 def rng(seed: int, component: Stream, *ids: int) -> np.random.Generator:

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from scipy.stats import poisson
 
 from core.arrays import FloatArray, IntArray
-from core.config import Area, Sensors
+from core.config import Scenario
 from twin.spatial import SpatialIndex
 
 
@@ -25,10 +25,26 @@ class SensorField(NamedTuple):
     y_m: FloatArray
     """shape (L,)."""
     rate_bits: FloatArray
-    """lam_l, mean arrivals in bits per slot, shape (L,)."""
+    """lam_l, mean arrivals in bits per slot, shape (L,) (regional rates: the sensor's region's mean)."""
     spatial: SpatialIndex
     cap_inert: bool
     """A_max practically never binds, so pending arrivals may be drawn as one Poisson(n lam)."""
+    region: IntArray | None = None
+    """regional rates (`Sensors.rate_scope = "region"`): each sensor's terrain region, shape (L,)."""
+    region_mean_bits: FloatArray | None = None
+    """regional rates: each region's mean rate, bits per slot, shape (regions,)."""
+
+
+class RegionRates(NamedTuple):
+    """Regional rates redrawn every slot (the authors' simulator, MODEL.md §2.4): the rate of the slot last
+    run and the running sums that let an uncovered sensor's pending arrivals be drawn in one go."""
+
+    now: FloatArray
+    """each region's rate in the slot last run (before the first slot: its mean), bits, shape (regions,)."""
+    cum: FloatArray
+    """each region's summed rates over slots 0 .. slot - 1, bits, shape (regions,)."""
+    drawn_cum: FloatArray
+    """each sensor's region's `cum` at its `drawn_until`, shape (L,)."""
 
 
 class SensorState(NamedTuple):
@@ -48,6 +64,8 @@ class SensorState(NamedTuple):
     drawn_until: IntArray
     """shape (L,): for uncovered sensors, arrivals of slots < drawn_until are in the buffer. Covered
     sensors are always up to date (the value is refreshed when they leave coverage)."""
+    rates: RegionRates | None = None
+    """regional rates only (None: each sensor keeps its lam_l)."""
 
 
 class Coverage(NamedTuple):
@@ -61,27 +79,54 @@ class Coverage(NamedTuple):
     """indices of the other sensors, shape (L - n,)."""
 
 
-def make_field(sensors: Sensors, area: Area, rng: np.random.Generator) -> SensorField:
-    """Sensors i.i.d. uniform on the area with lam_l ~ U[rate_min, rate_max], drawn once per run."""
-    x = rng.uniform(0.0, area.width_m, sensors.count)
-    y = rng.uniform(0.0, area.height_m, sensors.count)
-    rate = rng.uniform(sensors.rate_min_bits, sensors.rate_max_bits, sensors.count)
+def make_field(scn: Scenario, rng: np.random.Generator) -> SensorField:
+    """Sensors i.i.d. uniform on the area (kept `border_m` from its edges), drawn once per run, with
+    lam_l ~ U[rate_min, rate_max] per sensor, or (regional rates) one such mean per terrain region."""
+    sensors, area = scn.sensors, scn.area
+    e = sensors.border_m
+    x = rng.uniform(0.0 + e, area.width_m - e, sensors.count)
+    y = rng.uniform(0.0 + e, area.height_m - e, sensors.count)
+    unit = sensors.rate_per_slot(scn.slot_s)
     index, order = SpatialIndex.sorting(x, y, area.height_m)
-    return SensorField(index.x, index.y, rate[order], index, _cap_is_inert(sensors))
+    inert = _cap_is_inert(sensors.arrival_cap_bits, scn.peak_rate_bits)
+    if sensors.rate_scope == "sensor":
+        rate = rng.uniform(sensors.rate_min_bits, sensors.rate_max_bits, sensors.count)
+        rate = rate if unit == 1.0 else rate * unit
+        return SensorField(index.x, index.y, rate[order], index, inert)
+    nx, ny = scn.terrain.regions_x, scn.terrain.regions_y
+    means = rng.uniform(sensors.rate_min_bits, sensors.rate_max_bits, nx * ny) * unit
+    ix = np.clip((index.x // (area.width_m / nx)).astype(np.int64), 0, nx - 1)
+    iy = np.clip((index.y // (area.height_m / ny)).astype(np.int64), 0, ny - 1)
+    region = iy * nx + ix  # the terrain's regions (core.terrain: env_index[iy, ix])
+    return SensorField(index.x, index.y, means[region], index, inert, region, means)
 
 
-def _cap_is_inert(sensors: Sensors) -> bool:
+def _cap_is_inert(cap_bits: int, peak_rate_bits: float) -> bool:
     """True when P(Poisson(lam_max) > A_max) < 1e-30: then a sum of n capped draws equals one
     Poisson(n lam) draw in distribution up to that probability (7e-222 at the paper's values)."""
-    if sensors.rate_max_bits == 0:
+    if peak_rate_bits == 0:
         return True
-    return float(poisson.logsf(sensors.arrival_cap_bits, sensors.rate_max_bits)) < -30.0 * np.log(10.0)
+    return float(poisson.logsf(cap_bits, peak_rate_bits)) < -30.0 * np.log(10.0)
 
 
 def empty_state(field: SensorField) -> SensorState:
     """b = 0, phi = 0 for every sensor (start of an epoch)."""
     n = field.x_m.size
-    return SensorState(np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.float64), np.zeros(n, dtype=np.int64))
+    rates = None
+    if field.region_mean_bits is not None:
+        m = field.region_mean_bits
+        rates = RegionRates(m.copy(), np.zeros(m.size), np.zeros(n))
+    return SensorState(np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.float64), np.zeros(n, dtype=np.int64),
+                       rates)
+
+
+def redraw_rates(field: SensorField, state: SensorState, lo: float, hi: float,
+                 rng: np.random.Generator) -> SensorState:
+    """Regional rates: this slot's rate of every region, U[lo, hi] x its mean (call before `collect`)."""
+    if state.rates is None or field.region_mean_bits is None or (lo, hi) == (1.0, 1.0):
+        return state
+    m = field.region_mean_bits
+    return state._replace(rates=state.rates._replace(now=rng.uniform(lo, hi, m.size) * m))
 
 
 def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.random.Generator,
@@ -116,6 +161,80 @@ def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.rando
     return Coverage(sensor, owner[sensor], np.flatnonzero(~covered).astype(np.int64))
 
 
+class Candidates(NamedTuple):
+    """The (sensor, UAV) pairs that may be in coverage while each UAV flies a straight segment (a gliding
+    path step): found once per step, then tested every slot (`cover_among`). A pair within reach from both
+    ends of its segment is inside all along it (distance to a point is convex along a segment); only the
+    others are tested slot by slot."""
+
+    point: IntArray
+    """sensor of each pair, ascending (pairs of one sensor adjacent)."""
+    uav: IntArray
+    always: NDArray[np.bool_]
+    """the pair is inside at every position of the segment (with a margin far above rounding)."""
+    test: IntArray
+    """the pairs to test each slot (the rest are never inside)."""
+    x_m: FloatArray
+    """sensor x of each pair to test."""
+    y_m: FloatArray
+
+
+def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m: float) -> Candidates:
+    """Pairs for UAV k flying the segment start[k] -> end[k] (K, 2) with coverage radius `radius_m`."""
+    lo, hi = np.minimum(start, end), np.maximum(start, end)
+    pad = radius_m + 1e-6
+    hits = field.spatial.query(lo[:, 0] - pad, hi[:, 0] + pad, lo[:, 1] - pad, hi[:, 1] + pad)
+    order = np.argsort(hits.point, kind="stable")
+    point, uav = hits.point[order], hits.rect[order]
+    x, y = field.x_m[point], field.y_m[point]
+    ax, ay = start[uav, 0], start[uav, 1]
+    dx, dy = end[uav, 0] - ax, end[uav, 1] - ay
+    d_start = (x - ax) ** 2 + (y - ay) ** 2
+    d_end = (x - ax - dx) ** 2 + (y - ay - dy) ** 2
+    seg2 = dx * dx + dy * dy
+    u = np.clip(np.divide((x - ax) * dx + (y - ay) * dy, seg2, out=np.zeros_like(seg2), where=seg2 > 0), 0.0, 1.0)
+    d_near = (x - ax - u * dx) ** 2 + (y - ay - u * dy) ** 2
+    r2, eps = radius_m * radius_m, 1e-6 * radius_m * radius_m
+    always = np.maximum(d_start, d_end) <= r2 - eps
+    test = np.flatnonzero(~always & (d_near <= r2 + eps))
+    return Candidates(point, uav, always, test, x[test], y[test])
+
+
+def cover_among(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius_m: float,
+                rng: np.random.Generator, active: NDArray[np.bool_] | None = None) -> Coverage:
+    """`cover` for UAVs on the segments `cand` was made for: the same coverage (and the same use of the
+    stream), testing only the candidate pairs."""
+    xy = np.asarray(uav_xy, dtype=np.float64)
+    priority = rng.permutation(xy.shape[0])
+    u = cand.uav[cand.test]
+    inside = cand.always.copy()
+    inside[cand.test] = (cand.x_m - xy[u, 0]) ** 2 + (cand.y_m - xy[u, 1]) ** 2 <= radius_m * radius_m
+    if active is not None:
+        inside &= np.asarray(active, dtype=bool)[cand.uav]
+    sel = np.flatnonzero(inside)
+    point, uav = cand.point[sel], cand.uav[sel]
+    shared = np.flatnonzero(point[1:] == point[:-1])  # pairs sorted by sensor: a sensor two UAVs cover
+    if shared.size:
+        pair = np.zeros(point.size, dtype=bool)
+        pair[shared] = True
+        pair[shared + 1] = True
+        both = np.flatnonzero(pair)  # the pairs of sensors covered more than once
+        p, k = point[both], uav[both]
+        d2 = (field.x_m[p] - xy[k, 0]) ** 2 + (field.y_m[p] - xy[k, 1]) ** 2
+        new = np.r_[True, p[1:] != p[:-1]]
+        first, group = np.flatnonzero(new), np.cumsum(new) - 1
+        nearest = d2 == np.minimum.reduceat(d2, first)[group]
+        # Exact ties (UAVs at equal distance): the highest random priority of this call wins.
+        rank = np.where(nearest, priority[k], -1)
+        lose = rank != np.maximum.reduceat(rank, first)[group]
+        keep = np.ones(point.size, dtype=bool)
+        keep[both[lose]] = False
+        point, uav = point[keep], uav[keep]
+    free = np.ones(field.x_m.size, dtype=bool)
+    free[point] = False
+    return Coverage(point, uav, np.flatnonzero(free))
+
+
 def draw_arrivals(rate_bits: FloatArray, cap_bits: int, rng: np.random.Generator) -> IntArray:
     """A_l(t) = min(Poisson(lam_l), A_max), int64, one slot for each given rate."""
     return np.minimum(rng.poisson(rate_bits), cap_bits).astype(np.int64, copy=False)
@@ -133,7 +252,15 @@ def catch_up(field: SensorField, state: SensorState, idx: IntArray, now: int, ca
     n = n[n > 0]
     if todo.size == 0:
         return state, 0
-    if field.cap_inert:
+    if state.rates is not None:  # regional rates (the cap never binds, config.Scenario checks it)
+        assert field.region is not None
+        r = state.rates
+        mean = r.cum[field.region[todo]] - r.drawn_cum[todo]
+        bits = rng.poisson(mean).astype(np.int64)
+        drawn = r.drawn_cum.copy()
+        drawn[todo] = r.cum[field.region[todo]]
+        state = state._replace(rates=r._replace(drawn_cum=drawn))
+    elif field.cap_inert:
         bits = np.minimum(rng.poisson(field.rate_bits[todo] * n), cap_bits * n).astype(np.int64)
     else:
         draws = draw_arrivals(np.repeat(field.rate_bits[todo], n), cap_bits, rng)
@@ -145,10 +272,36 @@ def catch_up(field: SensorField, state: SensorState, idx: IntArray, now: int, ca
     return state._replace(buffer_bits=b, drawn_until=until), int(bits.sum())
 
 
-def leave_coverage(state: SensorState, coverage: Coverage, now: int) -> SensorState:
+def recover(field: SensorField, state: SensorState, old: Coverage, new: Coverage, now: int, cap_bits: int,
+            rng: np.random.Generator) -> tuple[SensorState, int]:
+    """`leave_coverage(old)` then `catch_up(new.sensor)`, touching only the sensors whose status changes (the
+    same draws in the same order; sensors covered throughout keep their `drawn_until`, which nothing reads
+    while they are covered). For coverage recomputed every slot (gliding UAVs); returns (state, bits)."""
+    mark = np.zeros(field.x_m.size, dtype=np.int8)
+    mark[old.sensor] = 1
+    mark[new.sensor] += 2
+    leaving = old.sensor[mark[old.sensor] == 1]
+    entering = new.sensor[mark[new.sensor] == 2]
+    until = state.drawn_until.copy()
+    until[leaving] = now
+    state = state._replace(drawn_until=until)
+    if state.rates is not None:
+        assert field.region is not None
+        drawn = state.rates.drawn_cum.copy()
+        drawn[leaving] = state.rates.cum[field.region[leaving]]
+        state = state._replace(rates=state.rates._replace(drawn_cum=drawn))
+    return catch_up(field, state, entering, now, cap_bits, rng)
+
+
+def leave_coverage(field: SensorField, state: SensorState, coverage: Coverage, now: int) -> SensorState:
     """Mark the sensors of `coverage` as drawn up to `now` (call before the UAVs move)."""
     until = state.drawn_until.copy()
     until[coverage.sensor] = now
+    if state.rates is not None:
+        assert field.region is not None
+        drawn = state.rates.drawn_cum.copy()
+        drawn[coverage.sensor] = state.rates.cum[field.region[coverage.sensor]]
+        return state._replace(drawn_until=until, rates=state.rates._replace(drawn_cum=drawn))
     return state._replace(drawn_until=until)
 
 
@@ -170,7 +323,13 @@ def collect(field: SensorField, state: SensorState, coverage: Coverage, cap_bits
     Uncovered: phi <- phi + 1; their arrivals are drawn later (`SensorState`).
     """
     cov = coverage.sensor
-    arrivals = draw_arrivals(field.rate_bits[cov], cap_bits, rng)
+    rates = state.rates
+    if rates is None:
+        arrivals = draw_arrivals(field.rate_bits[cov], cap_bits, rng)
+    else:  # regional rates: this slot's rate (`redraw_rates`), and the running sums move on by it
+        assert field.region is not None
+        arrivals = draw_arrivals(rates.now[field.region[cov]], cap_bits, rng)
+        rates = rates._replace(cum=rates.cum + rates.now)
     bc = state.buffer_bits[cov] + arrivals
     sent = np.minimum(bc, np.int64(upload_cap_bits))
     left = bc - sent
@@ -180,8 +339,8 @@ def collect(field: SensorField, state: SensorState, coverage: Coverage, cap_bits
     b = state.buffer_bits.copy()
     b[cov] = left
     collected = np.bincount(coverage.uav, weights=sent, minlength=k)
-    return Collection(state._replace(buffer_bits=b, staleness=phi), np.rint(collected).astype(np.int64),
-                      int(arrivals.sum()))
+    return Collection(state._replace(buffer_bits=b, staleness=phi, rates=rates),
+                      np.rint(collected).astype(np.int64), int(arrivals.sum()))
 
 
 def urgency(state: SensorState) -> float:
@@ -190,5 +349,9 @@ def urgency(state: SensorState) -> float:
 
 
 def service_requirement_at(field: SensorField, state: SensorState, idx: IntArray) -> FloatArray:
-    """Phi_l = lam_l phi_l for the sensors `idx` (MODEL.md §1.6): what UAVs observe."""
+    """Phi_l = lam_l phi_l for the sensors `idx` (MODEL.md §1.6): what UAVs observe (regional rates: lam_l
+    is the region's rate in the slot last run, as the authors' map feature reads it)."""
+    if state.rates is not None:
+        assert field.region is not None
+        return state.rates.now[field.region[idx]] * state.staleness[idx]
     return field.rate_bits[idx] * state.staleness[idx]

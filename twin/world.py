@@ -29,16 +29,35 @@ class WorldStatic(NamedTuple):
     terrain: TerrainMap
 
 
+class Glide(NamedTuple):
+    """A path step flown slot by slot (`Fleet.motion = "glide"`): from `start` straight towards `target` at
+    step_m / slots_per_step per slot, arriving within slots_per_step slots."""
+
+    start: FloatArray
+    """shape (K, 2), where the step began."""
+    target: FloatArray
+    """shape (K, 2), the step's waypoints."""
+    flown: int
+    """slots of the step run so far."""
+    active: NDArray[np.bool_] | None
+    """UAVs that collect during the step (None: all)."""
+    candidates: sn.Candidates | None = None
+    """the sensors the step's flight may cover (found at its first slot)."""
+
+
 class WorldState(NamedTuple):
     """The world after slot `slot - 1` (slot = number of slots run so far)."""
 
     slot: int
     sensors: sn.SensorState
     uav_xy: FloatArray
-    """shape (K, 2), the ground positions the sensors see (the path-step waypoints)."""
+    """shape (K, 2), the ground positions the sensors see (jump: the path-step waypoints; glide: where each
+    UAV is after the slot last run)."""
     coverage: sn.Coverage
     generated_bits: int
     """sum of all arrivals since the epoch began."""
+    glide: Glide | None = None
+    """the path step under way, when the UAVs glide."""
 
 
 class WorldStreams(NamedTuple):
@@ -47,15 +66,19 @@ class WorldStreams(NamedTuple):
     arrivals: np.random.Generator
     fading: np.random.Generator
     ties: np.random.Generator
+    rates: np.random.Generator | None = None
+    """the per-slot redraw of regional rates (None when the scenario has none)."""
 
 
 def make_world(scn: Scenario, uav_xy: FloatArray | None = None) -> tuple[WorldStatic, WorldState, WorldStreams]:
     """Place sensors, draw terrain and UAV starts from the scenario's seed; empty buffers, Q = 0."""
     seed = scn.seed
-    field = sn.make_field(scn.sensors, scn.area, rng(seed, Stream.PLACEMENT))
+    field = sn.make_field(scn, rng(seed, Stream.PLACEMENT))
     terrain = make_terrain(scn.terrain, scn.area, scn.fleet.coverage_radius_m, rng(seed, Stream.TERRAIN))
     static = WorldStatic(scn, field, terrain)
-    streams = WorldStreams(rng(seed, Stream.ARRIVALS), rng(seed, Stream.FADING), rng(seed, Stream.TIES))
+    redraws = field.region is not None and (scn.sensors.rate_redraw_min, scn.sensors.rate_redraw_max) != (1.0, 1.0)
+    streams = WorldStreams(rng(seed, Stream.ARRIVALS), rng(seed, Stream.FADING), rng(seed, Stream.TIES),
+                           rng(seed, Stream.RATES) if redraws else None)
     xy = start_positions(scn.fleet.count, scn.area, rng(seed, Stream.STARTS)) if uav_xy is None else uav_xy
     state = WorldState(0, sn.empty_state(field), np.asarray(xy, dtype=np.float64),
                        sn.cover(field, np.asarray(xy, dtype=np.float64), scn.fleet.coverage_radius_m, streams.ties), 0)
@@ -65,18 +88,34 @@ def make_world(scn: Scenario, uav_xy: FloatArray | None = None) -> tuple[WorldSt
 def move_uavs(static: WorldStatic, state: WorldState, uav_xy: FloatArray, streams: WorldStreams,
               active: NDArray[np.bool_] | None = None) -> WorldState:
     """Place the UAVs at new waypoints (the start of a path step), recompute coverage, and draw the
-    pending arrivals of sensors that come into coverage. UAVs outside `active` collect nothing."""
+    pending arrivals of sensors that come into coverage. UAVs outside `active` collect nothing.
+
+    With `Fleet.motion = "glide"` the UAVs stay where they are: each of the step's slots (`run_slot`) moves
+    them on towards the waypoints and recomputes coverage there."""
     xy = np.asarray(uav_xy, dtype=np.float64)
-    sensors = sn.leave_coverage(state.sensors, state.coverage, state.slot)
-    cov = sn.cover(static.field, xy, static.scenario.fleet.coverage_radius_m, streams.ties, active)
-    sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot,
-                                static.scenario.sensors.arrival_cap_bits, streams.arrivals)
+    if static.scenario.fleet.motion == "glide":
+        return state._replace(glide=Glide(state.uav_xy, xy, 0, active))
+    return _place(static, state, xy, streams, active)
+
+
+def _place(static: WorldStatic, state: WorldState, xy: FloatArray, streams: WorldStreams,
+           active: NDArray[np.bool_] | None, among: sn.Candidates | None = None) -> WorldState:
+    """The UAVs at `xy` from now on: coverage there (tested among `among` when given: the same result),
+    pending arrivals of the sensors it takes in."""
+    radius, cap = static.scenario.fleet.coverage_radius_m, static.scenario.sensors.arrival_cap_bits
+    if among is None:
+        sensors = sn.leave_coverage(static.field, state.sensors, state.coverage, state.slot)
+        cov = sn.cover(static.field, xy, radius, streams.ties, active)
+        sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot, cap, streams.arrivals)
+    else:
+        cov = sn.cover_among(static.field, among, xy, radius, streams.ties, active)
+        sensors, bits = sn.recover(static.field, state.sensors, state.coverage, cov, state.slot, cap, streams.arrivals)
     return state._replace(uav_xy=xy, coverage=cov, sensors=sensors, generated_bits=state.generated_bits + bits)
 
 
 def flush(static: WorldStatic, state: WorldState, streams: WorldStreams) -> WorldState:
     """Draw every pending arrival, so that sensor buffers hold all bits generated so far."""
-    sensors = sn.leave_coverage(state.sensors, state.coverage, state.slot)
+    sensors = sn.leave_coverage(static.field, state.sensors, state.coverage, state.slot)
     sensors, bits = sn.catch_up(static.field, sensors, state.coverage.uncovered, state.slot,
                                 static.scenario.sensors.arrival_cap_bits, streams.arrivals)
     return state._replace(sensors=sensors, generated_bits=state.generated_bits + bits)
@@ -95,8 +134,14 @@ class SlotOutcome(NamedTuple):
 
 
 def run_slot(static: WorldStatic, state: WorldState, streams: WorldStreams) -> SlotOutcome:
-    """Arrivals, collection and freshness for every sensor; the fading block for every UAV."""
+    """Arrivals, collection and freshness for every sensor; the fading block for every UAV (gliding: the
+    UAVs first move on by one slot's flight, coverage and d_k from there)."""
     scn = static.scenario
+    if state.glide is not None:
+        state = _glide_one_slot(static, state, streams)
+    if streams.rates is not None:
+        state = state._replace(sensors=sn.redraw_rates(static.field, state.sensors, scn.sensors.rate_redraw_min,
+                                                       scn.sensors.rate_redraw_max, streams.rates))
     col = sn.collect(static.field, state.sensors, state.coverage, scn.sensors.arrival_cap_bits,
                      scn.upload_cap_bits, scn.fleet.count, streams.arrivals)
     gain = channel_gain(draw_fading(streams.fading, scn.fleet.count), cloud_distance_m(state.uav_xy, scn.radio),
@@ -104,6 +149,32 @@ def run_slot(static: WorldStatic, state: WorldState, streams: WorldStreams) -> S
     new = state._replace(slot=state.slot + 1, sensors=col.state,
                          generated_bits=state.generated_bits + col.generated_bits)
     return SlotOutcome(new, col.collected_bits, gain, sn.urgency(col.state))
+
+
+def _glide_one_slot(static: WorldStatic, state: WorldState, streams: WorldStreams) -> WorldState:
+    g = state.glide
+    assert g is not None
+    fleet = static.scenario.fleet
+    xy = glide_position(g.start, g.target, g.flown + 1, fleet.step_m / fleet.slots_per_step)
+    if g.candidates is None:  # the step's first slot: the sensors its whole flight may reach
+        g = g._replace(candidates=sn.candidates(static.field, g.start, g.target, fleet.coverage_radius_m))
+    elif np.array_equal(xy, state.uav_xy):
+        return state._replace(glide=g._replace(flown=g.flown + 1))  # every UAV there already: coverage unchanged
+    state = state._replace(glide=g._replace(flown=g.flown + 1))
+    return _place(static, state, xy, streams, g.active, g.candidates)
+
+
+def glide_position(start: FloatArray, target: FloatArray, slots: int, per_slot_m: float) -> FloatArray:
+    """Where UAVs flying straight from `start` to `target` at `per_slot_m` per slot are after `slots` slots
+    (K, 2): exactly at `target` once they can reach it. A move the area's edge shortened ends early (the
+    authors' per-slot clipping slides along the edge instead: the same end point, MODEL.md §2.4)."""
+    d = target - start
+    dist = np.hypot(d[:, 0], d[:, 1])
+    reach = slots * per_slot_m
+    arrived = reach >= dist * (1.0 - 1e-12)
+    frac = np.divide(reach, dist, out=np.ones_like(dist), where=~arrived)
+    out: FloatArray = np.where(arrived[:, None], target, start + frac[:, None] * d)
+    return out
 
 
 def sensor_buffer_bits(state: WorldState) -> int:

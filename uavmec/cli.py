@@ -16,9 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from core.choices import ALLOCATOR_NAMES, POLICIES, SIM_ONLY_POLICIES
+from core.choices import ALLOCATOR_NAMES, POLICIES
 from core.config import ConfigError, Scenario, load_scenario
-from runtime.service import CONNECT_TIMEOUT_S, ServiceError, ServiceOptions
+from runtime.service import ServiceError, ServiceOptions
 
 if TYPE_CHECKING:
     from runtime.bus import Bus, Endpoints
@@ -27,6 +27,7 @@ if TYPE_CHECKING:
 def add_scenario_args(p: argparse.ArgumentParser) -> None:
     """The arguments `uavmec sim` and `uavmec up` share (the scenario and the run)."""
     p.add_argument("--config", type=Path, help="scenario TOML file (defaults: the paper's scenario)")
+    add_profile_arg(p)
     p.add_argument("--uavs", type=int, help="K, number of UAVs (default 9)")
     p.add_argument("--slots", type=int, default=10_000, help="system slots to run (default 10000)")
     p.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side: 2 (M=168) or 3 (M=252)")
@@ -36,20 +37,31 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=float, help="DQN discount g_disc (default 0.8)")
     p.add_argument("--seed", type=int, help="root seed (default 0)")
     p.add_argument("--out", type=Path, default=Path("runs/latest"), help="output directory")
-    p.add_argument("--load-model", type=Path,
-                   help="DQN checkpoint to start from (or evaluate with --eval); with --policy learned: a planner "
-                        "model file (default: the shipped one)")
-    p.add_argument("--save-model", type=Path,
-                   help="write the DQN checkpoint (learned: the planner model) here at the end")
-    p.add_argument("--eval", action="store_true", help="act greedily, no learning (dqn: needs --load-model)")
+    p.add_argument("--load-model", type=Path, help="DQN checkpoint to start from (or evaluate with --eval)")
+    p.add_argument("--save-model", type=Path, help="write the DQN checkpoint here at the end")
+    p.add_argument("--eval", action="store_true", help="with --load-model: act greedily, no learning")
     p.add_argument("--no-alpha-balance", action="store_true", help="alpha = 1/sqrt(t) (the paper's ablation)")
     p.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def add_profile_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", metavar="NAME",
+                   help="scenario profile: paper (the default) or authors (the authors' simulator: 16 m/s gliding "
+                        "UAVs, per-second regional rates, K = 6, V = 1e10; docs/MODEL.md §2.4); a --config file "
+                        "may add values but not contradict the profile's")
+
+
+def base_scenario(args: argparse.Namespace) -> Scenario:
+    """--profile and --config: the scenario before the command-line overrides (core.profiles)."""
+    from core.profiles import profile_scenario
+
+    return profile_scenario(getattr(args, "profile", None), args.config)
+
+
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario file (or defaults) with the command-line overrides applied, validated."""
-    scn = load_scenario(args.config) if args.config else Scenario()
+    scn = base_scenario(args)
     over: dict[str, dict[str, object]] = {}
     if args.uavs is not None:
         over.setdefault("fleet", {})["count"] = args.uavs
@@ -89,8 +101,6 @@ def add_network_args(p: argparse.ArgumentParser, *, run_id_default: str | None =
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="JSON merged into the Zenoh session configuration (e.g. the secure profile's "
                         "credentials: OUT/secure/<service>.json)")
-    p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
-                   help=f"seconds to wait for the --connect locators before giving up (default {CONNECT_TIMEOUT_S:g})")
 
 
 def add_timing_args(p: argparse.ArgumentParser) -> None:
@@ -117,17 +127,12 @@ def service_options(args: argparse.Namespace) -> ServiceOptions:
                           map_every=getattr(args, "map_every", 4))
 
 
-def _open_bus(args: argparse.Namespace, service: str, connect_timeout_s: float | None = None
-              ) -> tuple[ServiceOptions, Bus]:
-    import dataclasses
-
+def _open_bus(args: argparse.Namespace, service: str) -> tuple[ServiceOptions, Bus]:
     from protocol.keys import Keys
     from runtime.bus import Bus
 
     opts = service_options(args)
-    endpoints = opts.endpoints if connect_timeout_s is None else dataclasses.replace(
-        opts.endpoints, connect_timeout_s=connect_timeout_s)
-    return opts, Bus(Keys(opts.run_id), endpoints, service)
+    return opts, Bus(Keys(opts.run_id), opts.endpoints, service)
 
 
 def _service_setup(*, torch: bool = True) -> None:
@@ -153,7 +158,6 @@ def cmd_twin(args: argparse.Namespace) -> int:
     from twin.mavlink_bridge import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
 
-    _sim_only_refused(args.policy)
     _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
@@ -198,39 +202,9 @@ def cmd_router(args: argparse.Namespace) -> int:
     return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.config_json)
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from cloud.network import configure_torch
-    from uavmec.train import cmd_train as train
-
-    configure_torch(1)
-    scn = load_scenario(args.config) if args.config else Scenario()
-    if args.sight is not None:
-        scn = scn.with_(learning={"sight_m": args.sight})
-    return train(scn, args)
-
-
-def cmd_planner_report(args: argparse.Namespace) -> int:
-    from cloud.network import configure_torch
-    from uavmec.planner_report import cmd_planner_report as report
-
-    configure_torch(1)
-    return report(load_scenario(args.config) if args.config else Scenario(), args)
-
-
-def _sim_only_refused(policy: str) -> None:
-    if policy in SIM_ONLY_POLICIES:
-        raise ValueError(f"--policy {policy} flies in `uavmec sim` only so far; the distributed runtime flies dqn, "
-                         "random, greedy and hover (docs/planner.md)")
-
-
 def cmd_up(args: argparse.Namespace) -> int:
-    _sim_only_refused(args.policy)
-    from uavmec.preflight import check_up
-
-    check_up(load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key, gcs=args.gcs,
-             record=args.record, out=args.out, connect=args.connect, connect_timeout_s=args.connect_timeout)
     from cloud.network import configure_torch
-    from uavmec.launcher import UpOptions, final_line, up
+    from uavmec.launcher import UpOptions, up
     from uavmec.simulate import options_from_args
 
     configure_torch(1)
@@ -241,9 +215,11 @@ def cmd_up(args: argparse.Namespace) -> int:
                      realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
                      mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every,
-                     weights_every=args.weights_every, connect_timeout_s=args.connect_timeout)
+                     weights_every=args.weights_every)
     summary = up(scenario_from_args(args), opts)
-    print(final_line(summary, args.out))  # with what went wrong, if anything
+    print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
+          f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
+          f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
     return 0
 
 
@@ -258,8 +234,7 @@ def _endpoints_of(args: argparse.Namespace) -> Endpoints:
 
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
     extra = json.loads(args.zenoh_config.read_text()) if getattr(args, "zenoh_config", None) else {}
-    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra,
-                     connect_timeout_s=getattr(args, "connect_timeout", CONNECT_TIMEOUT_S))
+    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra)
 
 
 def _stop_on_signals() -> threading.Event:
@@ -338,47 +313,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_args(sim)
     sim.set_defaults(func=cmd_sim)
 
-    tr = sub.add_parser("train", help="train the learned coverage planner offline (or --eval a model)")
-    tr.add_argument("--config", type=Path, help="scenario TOML file (defaults: the paper's scenario)")
-    tr.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side (default 3)")
-    tr.add_argument("--uavs", default="6,9", help="fleet sizes, episodes alternate over them (default 6,9)")
-    tr.add_argument("--seeds", default="100-103", help="training seeds (default 100-103; evaluation uses 0-4)")
-    tr.add_argument("--episode-slots", type=int, default=3000, help="system slots per episode (default 3000)")
-    tr.add_argument("--steps", type=int, default=8000, help="path steps in all (default 8000)")
-    tr.add_argument("--init-seed", type=int, default=0, help="seed of the network, sampling and exploration")
-    tr.add_argument("--out", type=Path, default=Path("runs/learned.planner"), help="model file to write")
-    tr.add_argument("--eval", action="store_true",
-                    help="evaluate --load-model (default: the shipped model) greedily against greedy and coordinated")
-    tr.add_argument("--load-model", type=Path, help="with --eval: the model file")
-    tr.add_argument("--eval-seeds", default="0-4", help="with --eval: seeds (default 0-4)")
-    tr.add_argument("--eval-slots", type=int, default=10_000, help="with --eval: slots per run (default 10000)")
-    tr.add_argument("--quiet", action="store_true", help="no progress bar")
-    tr.set_defaults(func=cmd_train)
-
-    pr = sub.add_parser("planner-report", help="docs/planner.md: every path policy, K = 6 and 9, 5 seeds (resumable)")
-    pr.add_argument("--config", type=Path, help="scenario TOML file (defaults: the paper's scenario)")
-    pr.add_argument("--uavs", default="6,9", help="fleet sizes (default 6,9)")
-    pr.add_argument("--seeds", default="0-4", help="evaluation seeds (default 0-4)")
-    pr.add_argument("--slots", type=int, default=10_000, help="slots per run (default 10000)")
-    pr.add_argument("--policies", default="random,greedy,coordinated,dqn,learned", help="comma-separated")
-    pr.add_argument("--results", type=Path, default=Path("runs/planner-report"),
-                    help="one JSON per run; runs already there are not run again")
-    pr.add_argument("--out", type=Path, default=Path("docs/planner.md"), help="markdown to write")
-    pr.add_argument("--notes", type=Path, help="markdown appended after the tables")
-    pr.add_argument("--render", action="store_true", help="only rewrite the markdown from the results")
-    pr.add_argument("--path-only", action="store_true",
-                    help="rules and the learned planner on the path layer alone: the same urgency, ~3x faster, "
-                         "no queue or power figures (dqn always runs the whole engine)")
-    pr.set_defaults(func=cmd_planner_report)
-
     upp = sub.add_parser("up", help="run twin, cloud and K agents as separate processes over Zenoh")
     add_scenario_args(upp)
     upp.add_argument("--run-id", help="the run's id (default: a fresh one)")
     upp.add_argument("--connect", action="append", default=[], metavar="LOCATOR",
                      help="join a Zenoh router (tcp/HOST:PORT) instead of the embedded loopback peers")
-    upp.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
-                     help=f"seconds `up` and each service wait for --connect before giving up "
-                          f"(default {CONNECT_TIMEOUT_S:g})")
     upp.add_argument("--realtime", action="store_true", help="a slot every tau/speed of wall time, never waiting")
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
     upp.add_argument("--answer-timeout", type=float, default=120.0,
@@ -498,9 +437,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from runtime.lifeline import follow_parent
-
-    follow_parent()  # a child of `uavmec up` ends with it
     args = build_parser().parse_args(argv)
     try:
         code: int = _profiled(args) if os.environ.get("UAVMEC_PROFILE") else args.func(args)
