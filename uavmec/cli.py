@@ -294,18 +294,6 @@ def cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_paper(args: argparse.Namespace) -> int:
-    from uavmec.paper.run import run_paper
-
-    t0 = time.perf_counter()
-    claims = run_paper(args.figure, args.out, quick=args.quick, workers=args.workers, gamma_runs=args.gamma_runs,
-                       progress=not args.quiet)
-    held = sum(c["holds"] for c in claims)
-    print(f"{held}/{len(claims)} claims hold ({', '.join(c['id'] for c in claims if not c['holds']) or 'none fail'}"
-          f" fail) in {time.perf_counter() - t0:.0f} s -> {args.out}/REPORT.md")
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uavmec", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -419,14 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     rpt.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
     rpt.set_defaults(func=cmd_report)
 
-    pap = sub.add_parser("paper", help="the paper's figures (Figs. 4-7), claims C1-C19 and REPORT.md")
-    pap.add_argument("figure", choices=("coverage", "alpha", "gamma", "buffer", "power", "all"))
-    pap.add_argument("--out", type=Path, required=True, help="output directory")
-    pap.add_argument("--quick", action="store_true", help="reduced horizons and runs (same code paths), ~2 min")
-    pap.add_argument("--workers", type=int, help="worker processes (default: all cores)")
-    pap.add_argument("--gamma-runs", type=int, help="Fig. 5 Monte Carlo runs per point (default 12; quick 2)")
-    pap.add_argument("--quiet", action="store_true", help="no progress bar")
-    pap.set_defaults(func=cmd_paper)
+    from uavmec.paper.cli import add_parser as add_paper_parser
+
+    add_paper_parser(sub)
 
     sc = sub.add_parser("schema", help="message schemas")
     scs = sc.add_subparsers(dest="schema_cmd", required=True)

@@ -13,11 +13,11 @@ DEVIATIONS = [
     "`uavmec/paper/claims.py`, not fitted).",
     "Where the paper is silent the MODEL.md §2.2 defaults are the scenario, unchanged: UAV-cloud distance to a "
     "gateway at the area centre (max(50 m, ground distance)), Adam 2.5e-4, replay 1e5, batch 32, target sync 100, "
-    "online protocol (one epoch = the recorded run, fresh network per run), lam in bits per slot, seed 0.",
+    "online protocol (one epoch = the recorded run, fresh network per run), lam in bits per slot, seeds 0..n-1.",
     "Fig. 4a's 'DQN K=9' curve uses M=168 (MODEL.md C3 assumption); Fig. 5 uses K=9 (the paper does not give K there).",
-    "Figs. 6/7: arrivals come from one recorded DQN run (K=9, M=252, g_disc=0.8, seed 0; the Fig. 4a run), replayed "
-    "for every resource scheme with the same fading sequence (common random numbers, MODEL.md §1.12). The low-rate "
-    "curves use their own DQN run with lam_l ~ U[125, 150].",
+    "Figs. 6/7: arrivals come from recorded DQN runs (K=9, M=252, g_disc=0.8, one per seed; the Fig. 4a runs), each "
+    "replayed for every resource scheme with its own fading sequence (common random numbers, MODEL.md §1.12). The "
+    "low-rate curves use their own DQN runs with lam_l ~ U[125, 150].",
     "Fig. 6 panels follow the text, not the subcaptions (MODEL.md §3 item 11): (a) edge-only / offload-only, "
     "(b) proposed vs even split. Fig. 7 max-load uses f_max, P_max and a = 1/K (MODEL.md §3 item 12).",
     "Added, not in the paper: a greedy reference curve in Fig. 4a, a max-load low-rate curve in Fig. 7, and the "
@@ -36,13 +36,17 @@ METHOD = [
     "The learner's Adam step uses torch's fused kernel (`fused=True`): same algorithm, ~10x faster step on one "
     "thread (35 -> 3.5 ms); runs stay bitwise deterministic per seed (engine and cloud service share "
     "`cloud.learner.Learner`).",
-    "Runs are shared between figures: the DQN K=9 M=252 run is Fig. 4a's curve, Fig. 4b's balanced run and the "
-    "Figs. 6/7 trace.",
+    "Runs are shared between figures: the DQN K=9 M=252 runs are Fig. 4a's curve, Fig. 4b's balanced runs and the "
+    "Figs. 6/7 traces (one per seed); their first 3000 slots are Fig. 5's runs at g_disc = 0.8 of the same seeds.",
+    "Seeds: every Fig. 4, 6 and 7 curve is run for seeds 0..n-1 and drawn as the mean with a 95% t band; run r of "
+    "a Fig. 5 point has seed r. Runs of one seed share the sensor field, so claim differences are paired by seed.",
+    "Every job's result is kept in the job store under a key of its spec, its scenario and a hash of the source "
+    "files that compute it, so an interrupted run resumes and a rerun recomputes only what changed.",
 ]
 
 
-def _fmt(x: float) -> str:
-    return f"{x:.4g}"
+def _fmt(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:.4g}"
 
 
 def _key_numbers(c: dict[str, Any], n: int = 6) -> str:
@@ -51,10 +55,11 @@ def _key_numbers(c: dict[str, Any], n: int = 6) -> str:
 
 
 def _claims_table(claims: list[dict[str, Any]]) -> list[str]:
-    lines = ["| claim | figure | holds | key numbers | test |", "|---|---|---|---|---|"]
+    lines = ["| claim | figure | verdict | runs | margin | key numbers (means over the runs) | test |",
+             "|---|---|---|---|---|---|---|"]
     for c in claims:
-        mark = "**holds**" if c["holds"] else "**fails**"
-        lines.append(f"| {c['id']} | {c['figure']} | {mark} | {_key_numbers(c)} | {c['statement']} |")
+        lines.append(f"| {c['id']} | {c['figure']} | **{c['verdict']}** | {c['runs']} (needs {c['runs_needed']}) | "
+                     f"{_fmt(c['margin'])} | {_key_numbers(c)} | {c['statement']} |")
     return lines
 
 
@@ -62,32 +67,42 @@ def _sensitivity(c: dict[str, Any]) -> str:
     sens = c.get("sensitivity")
     if not sens:
         return ""
-    held = [f"{d} m" for d, ok in sens.items() if ok]
-    failed = [f"{d} m" for d, ok in sens.items() if not ok]
-    return (f"Sensitivity panel (same trace and fading, fixed d_k): holds at {', '.join(held) or 'no distance'}; "
-            f"fails at {', '.join(failed) or 'no distance'}.")
+    by: dict[str, list[str]] = {}
+    for d, v in sens.items():
+        by.setdefault(v, []).append(f"{d} m")
+    return "Sensitivity panel (same traces and fading, fixed d_k): " + "; ".join(
+        f"{v} at {', '.join(ds)}" for v, ds in by.items()) + "."
 
 
-def _failing(claims: list[dict[str, Any]]) -> list[str]:
-    bad = [c for c in claims if not c["holds"]]
+def _not_holding(claims: list[dict[str, Any]]) -> list[str]:
+    bad = [c for c in claims if c["verdict"] != "holds"]
     if not bad:
         return ["Every claim holds under the MODEL.md defaults."]
     out: list[str] = []
     for c in bad:
         ev = ", ".join(f"{k} = {_fmt(v)}" for k, v in c["evidence"].items())
-        out += [f"### {c['id']} (Fig. {c['figure']}) fails", "", c["statement"], "", f"Evidence: {ev}.", ""]
+        parts = ", ".join(f"{k}: {_fmt(v)}" for k, v in c.get("parts", {}).items())
+        out += [f"### {c['id']} (Fig. {c['figure']}) {c['verdict']}", "", c["statement"], "",
+                f"Why: {c['reason']}.", "", f"Margins of its parts ({c['margin_unit']}): {parts}.", "",
+                f"Evidence: {ev}.", ""]
         s = _sensitivity(c)
         if s:
             out += [s, ""]
     return out
 
 
+def _m(stat: dict[str, Any], key: str) -> float:
+    """Mean over the runs of one statistic (a format-2 'runs' entry)."""
+    return float(sum(stat["runs"][key]) / len(stat["runs"][key]))
+
+
 def _sensitivity_table(summary: dict[str, Any]) -> list[str]:
     buf = summary["buffer"]
     lines = ["| d_k | " + " | ".join(ex.BUFFER_SCHEMES) + " |", "|---" * (len(ex.BUFFER_SCHEMES) + 1) + "|"]
     for where, row in buf.items():
-        cells = [f"{_fmt(row[a]['mean_buffer_bits'])} bits, slope {_fmt(row[a]['slope_last_half_bits_per_slot'])}"
-                 f"/slot, {_fmt(row[a]['mean_power_w'])} W" for a in ex.BUFFER_SCHEMES]
+        cells = [f"{_fmt(_m(row[a], 'mean_buffer_bits'))} bits, slope "
+                 f"{_fmt(_m(row[a], 'slope_last_half_bits_per_slot'))}/slot, {_fmt(_m(row[a], 'mean_power_w'))} W"
+                 for a in ex.BUFFER_SCHEMES]
         lines.append(f"| {where if where == 'gateway' else where + ' m'} | " + " | ".join(cells) + " |")
     return lines
 
@@ -108,44 +123,81 @@ def _power_table(summary: dict[str, Any]) -> list[str]:
     names = ("maxload_high", "proposed_high", "proposed_low", "maxload_low")
     lines = ["| V | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for i, v in enumerate(pw["V"]):
-        cells = [f"{_fmt(pw[n][i]['mean_power_w'])} W, {_fmt(pw[n][i]['mean_buffer_bits'])} bits" for n in names]
+        cells = [f"{_fmt(_m(pw[n][i], 'mean_power_w'))} W, {_fmt(_m(pw[n][i], 'mean_buffer_bits'))} bits"
+                 for n in names]
         lines.append(f"| {v:g} | " + " | ".join(cells) + " |")
     return lines
 
 
+SMOKE = ("**Smoke test (`--quick`): horizons, seeds and Monte Carlo runs are far below the paper's. It checks "
+         "that every code path runs; its verdicts and figures mean nothing about the paper's claims.**")
+
+
+def _this_invocation(meta: dict[str, Any]) -> str:
+    if meta.get("executor") == "none":
+        return "This invocation re-rendered the outputs and computed no job.  "
+    return (f"This invocation: {meta['wall_s']:.0f} s wall, {meta.get('computed', meta['jobs'])} jobs computed "
+            f"({meta.get('executor', 'local')} executor, {meta['workers']} worker(s), {meta['cpus']} CPU cores here), "
+            "the rest read from the job store.  ")
+
+
+def _invocations(meta: dict[str, Any]) -> str:
+    runs = meta.get("invocations") or []
+    if not runs:
+        return "no invocation recorded (rendered from results.json)"
+    wall = sum(r["wall_s"] for r in runs)
+    each = "; ".join(f"{r['computed']} jobs in {r['wall_s']:.0f} s on {r['workers']} {r['executor']} worker(s), "
+                     f"finished {r['finished']}" for r in runs)
+    return f"{wall:.0f} s wall over {len(runs)} invocation(s) that computed them ({each})"
+
+
+def counts_line(claims: list[dict[str, Any]]) -> str:
+    n = {v: sum(c["verdict"] == v for c in claims) for v in ("holds", "fails", "undecided")}
+    return (f"{n['holds']} of {len(claims)} claims hold, {n['fails']} fail, {n['undecided']} undecided")
+
+
 def write(summary: dict[str, Any], claims: list[dict[str, Any]], pictures: list[str], meta: dict[str, Any]) -> str:
     plan = summary["plan"]
-    held = sum(c["holds"] for c in claims)
-    lines = [
-        "# uavmec paper: reproduction report", "",
+    lines = ["# uavmec paper: reproduction report", ""]
+    if plan["quick"]:
+        lines += [SMOKE, ""]
+    lines += [
         f"Command: `{meta['command']}`  ",
         f"Mode: {'quick (reduced horizons and runs, same code paths)' if plan['quick'] else 'full'}; horizons "
-        f"{plan['slots']} slots (Figs. 4, 6, 7), {plan['gamma_slots']} slots x {plan['gamma_runs']} runs per point "
-        f"(Fig. 5).  ",
-        f"Wall time: {meta['wall_s']:.0f} s on {meta['workers']} worker process(es), {meta['cpus']} CPU cores "
-        f"({meta['jobs']} jobs; {meta['cpu_s']:.0f} s of job time summed over the workers).  ",
-        f"Claims: {held} of {len(claims)} hold under the MODEL.md defaults.", "",
-        "## Claims", "", *_claims_table(claims), "",
-        "## Failing claims: evidence and sensitivity", "", *_failing(claims),
+        f"{plan['slots']} slots x {plan.get('seeds', 1)} seed(s) (Figs. 4, 6, 7), {plan['gamma_slots']} slots x "
+        f"{plan['gamma_runs']} runs per point (Fig. 5).  ",
+        f"Machine: {meta.get('machine', 'not recorded')}.  ",
+        f"Compute: {meta['jobs']} jobs, {meta['cpu_s']:.0f} s of job CPU time in all; {_invocations(meta)}.  ",
+        _this_invocation(meta),
+        f"Claims: {counts_line(claims)} under the MODEL.md defaults (undecided: fewer runs than the test needs, or "
+        "a confidence interval that contains the threshold).", "",
+        "## Claims", "",
+        "Margin: for C1-C13 the smallest part's mean / 95% CI half-width over the runs (> 1 holds, < -1 fails, "
+        "undecided between; n/a: too few runs); for C14-C19 the smallest relative margin on the seed-mean curves "
+        "(>= 0 holds).", "", *_claims_table(claims), "",
+        "## Claims that do not hold: why, and their evidence", "", *_not_holding(claims),
     ]
     for name in pictures:
         lines += [f"![{name}]({name})", ""]
     if "gamma" in summary:
         lines += ["## Fig. 5 numbers", "", *_gamma_table(summary), ""]
     if "buffer" in summary:
-        lines += ["## Fig. 6 numbers and the distance sensitivity panel (V = 6e9)", "", *_sensitivity_table(summary),
-                  ""]
+        lines += ["## Fig. 6 numbers and the distance sensitivity panel (V = 6e9, means over the seeds)", "",
+                  *_sensitivity_table(summary), ""]
     if "power" in summary:
-        lines += ["## Fig. 7 numbers", "", *_power_table(summary), ""]
+        lines += ["## Fig. 7 numbers (means over the seeds)", "", *_power_table(summary), ""]
     devs = list(DEVIATIONS)
-    if plan["gamma_runs"] != 12:
-        devs.append(f"Fig. 5 uses {plan['gamma_runs']} Monte Carlo runs per point, not the paper's 12 "
-                    "(see 'How this was computed').")
+    if plan["gamma_runs"] != ex.GAMMA_RUNS:
+        devs.append(f"Fig. 5 uses {plan['gamma_runs']} Monte Carlo runs per point, not the paper's {ex.GAMMA_RUNS}.")
+    if plan.get("seeds", 1) != ex.SEEDS:
+        devs.append(f"Figs. 4, 6 and 7 use {plan.get('seeds', 1)} seed(s) per curve, not the full protocol's "
+                    f"{ex.SEEDS}: claims C1-C13 need at least 5 runs per curve and are undecided below that.")
     if plan["quick"]:
         devs.append("Quick mode: horizons and run counts are far below the paper's; verdicts are a smoke test only.")
     lines += ["## Deviations from the paper", "", *[f"* {d}" for d in devs], "",
               "## How this was computed", "", *[f"* {m}" for m in METHOD + meta.get("notes", [])], "",
-              "Raw results: `results.json` (every number above, per-run Fig. 5 values), `claims.json`, "
-              "`coverage.csv` (urgency per slot), `buffer.csv` (mean edge buffer per slot, every "
-              f"{meta['stride']} slots).", ""]
+              "Raw results: `results.json` (every number above, per run), `claims.json` (verdict, runs, margin and "
+              "the margin of every part), `coverage.csv` (seed-mean urgency per slot), `buffer.csv` (seed-mean edge "
+              f"buffer per slot, every {meta['stride']} slots); the job store `jobs/` (when present) holds every "
+              "job's result: `uavmec paper rerender DIR` rebuilds all of this from it.", ""]
     return "\n".join(lines)

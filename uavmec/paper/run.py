@@ -1,20 +1,32 @@
-"""`uavmec paper`: run the chosen figures' jobs, then write figures, raw results, claims and REPORT.md."""
+"""`uavmec paper`: run the chosen figures' jobs through the job store, then write figures, raw results,
+claims and REPORT.md; `rerender` rebuilds all of that from the store alone."""
 
 from __future__ import annotations
 
 import json
 import os
+import platform
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from uavmec.paper import claims as cl
+from uavmec.paper import executors, figures, report, summary
 from uavmec.paper import experiments as ex
-from uavmec.paper import figures, report, summary
+from uavmec.paper import jobs as jb
+from uavmec.paper.store import Store
+
+SMOKE_LINE = ("paper --quick is a smoke test: reduced horizons, seeds and runs; it checks the code paths and its "
+              "verdicts mean nothing about the paper")
+
+
+class MissingJobs(RuntimeError):
+    pass
 
 
 def _write_csv(path: Path, columns: dict[str, np.ndarray], stride: int) -> None:
@@ -25,14 +37,24 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray], stride: int) -> None:
                header=",".join(["slot", *names]), comments="")
 
 
+def _seed_mean(series: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.mean(np.stack(v), axis=0) for k, v in series.items() if v}
+
+
 def write_raw(out: Path, res: ex.Results, summ: dict[str, Any], stride: int) -> None:
     (out / "results.json").write_text(json.dumps(summ, indent=1) + "\n")
-    cov = {k: p.urgency for k, p in res.paths.items() if not k.startswith("gamma_")}
+    cov: dict[str, list[np.ndarray]] = {}
+    for k, p in res.paths.items():
+        if not k.startswith("gamma_"):
+            cov.setdefault(k.rsplit("_s", 1)[0], []).append(p.urgency)
     if cov:
-        _write_csv(out / "coverage.csv", cov, 1)
-    bufs = {k: r.result.mean_queue_bits for k, r in res.replays.items()}
+        _write_csv(out / "coverage.csv", _seed_mean(cov), 1)
+    bufs: dict[str, list[np.ndarray]] = {}
+    for k, r in res.replays.items():
+        trace, rest = k.split("/", 1)
+        bufs.setdefault(f"{trace.rsplit('_s', 1)[0]}/{rest}", []).append(r.result.mean_queue_bits)
     if bufs:
-        _write_csv(out / "buffer.csv", bufs, stride)
+        _write_csv(out / "buffer.csv", _seed_mean(bufs), stride)
 
 
 def pictures(out: Path, figs: tuple[str, ...], res: ex.Results, summ: dict[str, Any]) -> list[str]:
@@ -50,37 +72,158 @@ def pictures(out: Path, figs: tuple[str, ...], res: ex.Results, summ: dict[str, 
     return names
 
 
-def run_paper(which: str, out: Path, *, quick: bool = False, workers: int | None = None,
-              gamma_runs: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
-    """Run figure `which` (or 'all') and write everything under `out`; returns the claims."""
-    t0 = time.perf_counter()
-    figs = ex.FIGURES if which == "all" else (which,)
-    plan = ex.Plan.make(quick, gamma_runs)
-    n = workers or os.cpu_count() or 1
-    paths, replays = ex.path_jobs(figs, plan), ex.replay_jobs(figs)
-    res = ex.run_all(paths, replays, n, progress=progress)
-    out.mkdir(parents=True, exist_ok=True)
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+
+
+RENDER_FILES = ("claims.py", "summary.py", "figures.py", "report.py", "run.py", "experiments.py")
+OUTPUTS = ("results.json", "claims.json", "REPORT.md")
+
+
+def render_hash() -> str:
+    """Hash of the code that turns job results into claims, figures and the report."""
+    here = Path(__file__).parent
+    return jb.digest({f: (here / f).read_text() for f in RENDER_FILES})
+
+
+def _stamp(store: Store, man: dict[str, Any]) -> str:
+    return jb.digest({"keys": store.keys, "render": render_hash(), "invocations": man.get("invocations", [])})
+
+
+def _write_all(out: Path, figs: tuple[str, ...], plan: ex.Plan, res: ex.Results, meta: dict[str, Any],
+               store: Store) -> list[dict[str, Any]]:
     summ = summary.summarize(res, figs, plan)
     claims = cl.decide(summ)
-    stride = 1 if quick else 10
+    stride = 1 if plan.quick else 10
     write_raw(out, res, summ, stride)
     (out / "claims.json").write_text(json.dumps(claims, indent=1) + "\n")
     names = pictures(out, figs, res, summ)
-    cpu_s = sum(p.wall_s for p in res.paths.values()) + sum(r.wall_s for r in res.replays.values())
-    meta = {"command": "uavmec " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["paper"] else f"paper {which}",
-            "wall_s": time.perf_counter() - t0, "workers": n, "cpus": os.cpu_count(),
-            "jobs": len(paths) + len(replays), "cpu_s": cpu_s, "stride": stride}
+    cpu_s = sum(p.cpu_s for p in res.paths.values()) + sum(r.cpu_s for r in res.replays.values())
+    man = store.manifest()
+    runs = man.get("invocations", [])
+    meta = meta | {"jobs": len(res.paths) + len(res.replays), "computed": res.computed, "cpu_s": cpu_s,
+                   "stride": stride, "machine": "; ".join(dict.fromkeys(r["machine"] for r in runs)) or machine(),
+                   "cpus": os.cpu_count(), "invocations": runs}
     (out / "REPORT.md").write_text(report.write(summ, claims, names, meta))
+    (out / "render.json").write_text(json.dumps({"stamp": _stamp(store, man)}) + "\n")
     return claims
 
 
-def rerender(out: Path, meta: dict[str, Any]) -> list[dict[str, Any]]:
-    """Decide the claims again and rewrite claims.json and REPORT.md from `out/results.json` alone
-    (after a change to the claim tests or the report text; the runs and figures stay as they are)."""
-    summ = json.loads((out / "results.json").read_text())
+def _up_to_date(out: Path, store: Store) -> bool:
+    try:
+        stamp = json.loads((out / "render.json").read_text())["stamp"]
+    except (OSError, ValueError, KeyError):
+        return False
+    return stamp == _stamp(store, store.manifest()) and all((out / f).exists() for f in OUTPUTS)
+
+
+def _manifest(store: Store, figs: tuple[str, ...], plan: ex.Plan) -> dict[str, Any]:
+    """This run's manifest: the earlier one while figures and plan are the same (its invocations kept)."""
+    new = {"figures": list(figs), "plan": plan.as_dict()}
+    try:
+        old = store.manifest()
+    except (OSError, ValueError):
+        old = {}
+    return new | {"invocations": old.get("invocations", []) if {k: old.get(k) for k in new} == new else []}
+
+
+def run_paper(which: str, out: Path, *, quick: bool = False, workers: int | None = None,
+              gamma_runs: int | None = None, seeds: int | None = None, progress: bool = True,
+              executor: str = "local", address: str | None = None,
+              say: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Run figure `which` (or 'all') and write everything under `out`; returns the claims.
+
+    Jobs the store in `out/jobs` already holds (same spec, scenario and code) are not run again; when
+    nothing was left to run and the outputs are those of the same results and render code, they are
+    kept as they are."""
+    t0 = time.perf_counter()
+    if quick:
+        say(SMOKE_LINE)
+    figs = ex.FIGURES if which == "all" else (which,)
+    plan = ex.Plan.make(quick, gamma_runs, seeds)
+    n = workers or os.cpu_count() or 1
+    paths, replays = ex.path_jobs(figs, plan), ex.replay_jobs(figs, plan)
+    out.mkdir(parents=True, exist_ok=True)
+    store = Store(out, jb.code_hash(refresh=True), say)
+    man = _manifest(store, figs, plan)
+    store.write_manifest(man)
+    made: list[executors.Executor] = []
+
+    def make() -> executors.Executor:
+        made.append(executors.make(executor, n, address))
+        return made[0]
+
+    try:
+        res = ex.run_all(paths, replays, make, store, progress=progress, say=say)
+    finally:
+        for e in made:
+            e.close()
+    if res.computed:
+        man["invocations"].append({"wall_s": time.perf_counter() - t0, "computed": res.computed,
+                                   "executor": executor, "workers": made[0].workers, "machine": machine(),
+                                   "code": store.code[:12], "finished": time.strftime("%Y-%m-%d %H:%M:%S %Z")})
+        store.write_manifest(man)
+    elif _up_to_date(out, store):
+        say(f"outputs in {out} are up to date")
+        claims: list[dict[str, Any]] = json.loads((out / "claims.json").read_text())
+        return claims
+    cmd = "uavmec " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["paper"] else f"paper {which}"
+    meta = {"command": cmd, "wall_s": time.perf_counter() - t0, "workers": made[0].workers if made else 0,
+            "executor": executor}
+    return _write_all(out, figs, plan, res, meta, store)
+
+
+def rerender(out: Path, say: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Claims, figures, results.json and REPORT.md again from the job store in `out/jobs` alone (after a
+    change to the claim tests, the figures or the report). Every job must be in the store."""
+    t0 = time.perf_counter()
+    store = Store(out, jb.code_hash(refresh=True), say)
+    man = store.manifest()
+    figs = tuple(man["figures"])
+    plan = ex.Plan(**man["plan"])
+    if plan.quick:
+        say(SMOKE_LINE)
+    paths, replays = ex.path_jobs(figs, plan), ex.replay_jobs(figs, plan)
+
+    def none() -> executors.Executor:
+        raise MissingJobs(f"{out}/jobs lacks some of the {len(paths) + len(replays)} jobs of this run (see above): "
+                          f"run the same `uavmec paper ... --out {out}` again to compute them")
+
+    res = ex.run_all(paths, replays, none, store, progress=False, say=say)
+    meta = {"command": f"uavmec paper rerender {out}", "wall_s": time.perf_counter() - t0, "workers": 0,
+            "executor": "none"}
+    return _write_all(out, figs, plan, res, meta, store)
+
+
+def rerender_results(out: Path) -> list[dict[str, Any]]:
+    """Decide the claims again and rewrite claims.json and REPORT.md from `out/results.json` alone, for a
+    run without a job store (its figures stay as they are; a results.json of format 1, one seed, is read
+    as one run per curve)."""
+    raw = json.loads((out / "results.json").read_text())
+    summ = summary.upgrade(raw)
     claims = cl.decide(summ)
     (out / "claims.json").write_text(json.dumps(claims, indent=1) + "\n")
     order = ("fig4a_coverage", "fig4b_alpha", "fig5_gamma", "fig6_buffer", "fig6_sensitivity", "fig7_power")
     names = [f"{n}.png" for n in order if (out / f"{n}.png").exists()]
+    jobs = summ.get("jobs", {})
+    done = [*jobs.get("paths", {}).values(), *jobs.get("replays", {}).values()]
+    cpu_s = sum(j.get("cpu_s", j.get("wall_s", 0.0)) for j in done)
+    wall = float(jobs.get("pool_wall_s", 0.0))
+    meta = {"command": f"uavmec paper rerender {out} (claims and report from results.json; figures as they were)",
+            "wall_s": 0.0, "workers": 0, "executor": "none", "jobs": len(done), "computed": 0, "cpu_s": cpu_s,
+            "cpus": os.cpu_count(), "stride": 10, "machine": "not recorded (a run before the job store)",
+            "invocations": [{"computed": len(done), "wall_s": wall, "workers": "?", "executor": "local",
+                             "finished": "(not recorded)"}] if wall else [],
+            "notes": [f"Re-rendered from results.json (format {raw.get('format', 1)}, {summ['plan'].get('seeds', 1)} "
+                      f"seed(s), {summ['plan']['gamma_runs']} run(s) per Fig. 5 point) by today's claim tests; the "
+                      "figures are those of the run that wrote it (one seed, no bands)."]}
     (out / "REPORT.md").write_text(report.write(summ, claims, names, meta))
     return claims

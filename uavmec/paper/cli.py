@@ -1,0 +1,70 @@
+"""`uavmec paper {coverage,alpha,gamma,buffer,power,all} --out DIR` and `uavmec paper rerender DIR`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def add_parser(sub: Any) -> None:
+    pap = sub.add_parser("paper", help="the paper's figures (Figs. 4-7), claims C1-C19 and REPORT.md",
+                         description="Run the paper's figures as jobs kept in a resumable store (DIR/jobs), decide "
+                         "claims C1-C19 (holds / fails / undecided) and write figures and REPORT.md. Rerun the same "
+                         "command to resume; `uavmec paper rerender DIR` rebuilds everything from the store.")
+    pap.add_argument("figure", choices=("coverage", "alpha", "gamma", "buffer", "power", "all", "rerender"))
+    pap.add_argument("dir", type=Path, nargs="?", help="rerender: the output directory of an earlier run")
+    pap.add_argument("--out", type=Path, help="output directory (and its job store, DIR/jobs)")
+    pap.add_argument("--quick", action="store_true",
+                     help="smoke test: reduced horizons, seeds and runs (same code paths); its verdicts mean nothing")
+    pap.add_argument("--workers", type=int, help="local worker processes (default: all cores)")
+    pap.add_argument("--gamma-runs", type=int, help="Fig. 5 Monte Carlo runs per point (default 12; quick 2)")
+    pap.add_argument("--seeds", type=int, help="seeds of every Fig. 4, 6, 7 curve (default 5; quick 2)")
+    pap.add_argument("--executor", choices=("local", "ray"), default="local",
+                     help="local: a process pool here; ray: Ray tasks (pip install -e '.[ray]')")
+    pap.add_argument("--address", metavar="HOST:PORT",
+                     help="--executor ray: the head of a running Ray cluster (default: start Ray here)")
+    pap.add_argument("--quiet", action="store_true", help="no progress bar")
+    pap.set_defaults(func=cmd_paper)
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
+    from uavmec.paper import report
+    from uavmec.paper.executors import ExecutorError
+    from uavmec.paper.run import MissingJobs, rerender, rerender_results, run_paper
+
+    t0 = time.perf_counter()
+    try:
+        if args.figure == "rerender":
+            out = args.dir or args.out
+            if out is None:
+                print("uavmec paper rerender: give the run's directory", file=sys.stderr)
+                return 2
+            if (out / "jobs" / "run.json").exists():
+                claims = rerender(out)
+            elif (out / "results.json").exists():
+                claims = rerender_results(out)
+            else:
+                print(f"uavmec paper rerender: {out} has neither a job store (jobs/run.json) nor results.json",
+                      file=sys.stderr)
+                return 2
+        else:
+            if args.out is None:
+                print("uavmec paper: --out DIR is required", file=sys.stderr)
+                return 2
+            out = args.out
+            claims = run_paper(args.figure, out, quick=args.quick, workers=args.workers, gamma_runs=args.gamma_runs,
+                               seeds=args.seeds, progress=not args.quiet, executor=args.executor,
+                               address=args.address)
+    except (ExecutorError, MissingJobs) as e:
+        print(f"uavmec paper: {e}", file=sys.stderr)
+        return 2
+    undecided = [c["id"] for c in claims if c["verdict"] == "undecided"]
+    fails = [c["id"] for c in claims if c["verdict"] == "fails"]
+    print(f"{report.counts_line(claims)} (fail: {', '.join(fails) or 'none'}; undecided: "
+          f"{', '.join(undecided) or 'none'}) in {time.perf_counter() - t0:.0f} s -> {out}/REPORT.md")
+    if getattr(args, "quick", False) and args.figure != "rerender":
+        print("(--quick: a smoke test; these verdicts mean nothing)")
+    return 0
