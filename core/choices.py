@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-PolicyName = Literal["dqn", "random", "greedy", "hover"]
-"""Path policies: the paper's DQN, and the random, greedy-coverage and hover baselines."""
+PolicyName = Literal["dqn", "random", "greedy", "hover", "coordinated", "learned"]
+"""Path policies: the paper's DQN, the random, greedy-coverage and hover baselines, the coordinated rule
+(sequential greedy with look-ahead) and the learned coverage planner (core.coverage, docs/planner.md)."""
 POLICIES: tuple[PolicyName, ...] = get_args(PolicyName)
 LEARNED_POLICIES: frozenset[PolicyName] = frozenset({"dqn"})
 """Policies with a network the cloud trains (weights, replay, experiences)."""
@@ -15,6 +16,10 @@ AllocatorName = Literal["lyapunov", "even", "edge", "offload", "maxload"]
 ALLOCATOR_NAMES: tuple[AllocatorName, ...] = get_args(AllocatorName)
 
 
+SIM_ONLY_POLICIES: frozenset[PolicyName] = frozenset({"coordinated", "learned"})
+"""Policies the in-process engine flies but the distributed runtime (`uavmec up`) does not yet."""
+
+
 def needs_square(policy: PolicyName) -> bool:
     """Whether the policy reads the sensor data of the UAV's square."""
-    return policy in ("dqn", "greedy")
+    return policy in ("dqn", "greedy", "coordinated", "learned")

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from core.choices import ALLOCATOR_NAMES, POLICIES
+from core.choices import ALLOCATOR_NAMES, POLICIES, SIM_ONLY_POLICIES
 from core.config import ConfigError, Scenario, load_scenario
 from runtime.service import ServiceError, ServiceOptions
 
@@ -37,9 +37,12 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=float, help="DQN discount g_disc (default 0.8)")
     p.add_argument("--seed", type=int, help="root seed (default 0)")
     p.add_argument("--out", type=Path, default=Path("runs/latest"), help="output directory")
-    p.add_argument("--load-model", type=Path, help="DQN checkpoint to start from (or evaluate with --eval)")
-    p.add_argument("--save-model", type=Path, help="write the DQN checkpoint here at the end")
-    p.add_argument("--eval", action="store_true", help="with --load-model: act greedily, no learning")
+    p.add_argument("--load-model", type=Path,
+                   help="DQN checkpoint to start from (or evaluate with --eval); with --policy learned: a planner "
+                        "model file (default: the shipped one)")
+    p.add_argument("--save-model", type=Path,
+                   help="write the DQN checkpoint (learned: the planner model) here at the end")
+    p.add_argument("--eval", action="store_true", help="act greedily, no learning (dqn: needs --load-model)")
     p.add_argument("--no-alpha-balance", action="store_true", help="alpha = 1/sqrt(t) (the paper's ablation)")
     p.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -158,6 +161,7 @@ def cmd_twin(args: argparse.Namespace) -> int:
     from twin.mavlink_bridge import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
 
+    _sim_only_refused(args.policy)
     _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
@@ -202,7 +206,33 @@ def cmd_router(args: argparse.Namespace) -> int:
     return serve_router(args.listen or ["tcp/0.0.0.0:7447"], args.config_json)
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from cloud.network import configure_torch
+    from uavmec.train import cmd_train as train
+
+    configure_torch(1)
+    scn = load_scenario(args.config) if args.config else Scenario()
+    if args.sight is not None:
+        scn = scn.with_(learning={"sight_m": args.sight})
+    return train(scn, args)
+
+
+def cmd_planner_report(args: argparse.Namespace) -> int:
+    from cloud.network import configure_torch
+    from uavmec.planner_report import cmd_planner_report as report
+
+    configure_torch(1)
+    return report(load_scenario(args.config) if args.config else Scenario(), args)
+
+
+def _sim_only_refused(policy: str) -> None:
+    if policy in SIM_ONLY_POLICIES:
+        raise ValueError(f"--policy {policy} flies in `uavmec sim` only so far; the distributed runtime flies dqn, "
+                         "random, greedy and hover (docs/planner.md)")
+
+
 def cmd_up(args: argparse.Namespace) -> int:
+    _sim_only_refused(args.policy)
     from cloud.network import configure_torch
     from uavmec.launcher import UpOptions, up
     from uavmec.simulate import options_from_args
@@ -300,6 +330,39 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("sim", help="run the whole model in this process (fast, deterministic)")
     add_scenario_args(sim)
     sim.set_defaults(func=cmd_sim)
+
+    tr = sub.add_parser("train", help="train the learned coverage planner offline (or --eval a model)")
+    tr.add_argument("--config", type=Path, help="scenario TOML file (defaults: the paper's scenario)")
+    tr.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side (default 3)")
+    tr.add_argument("--uavs", default="6,9", help="fleet sizes, episodes alternate over them (default 6,9)")
+    tr.add_argument("--seeds", default="100-103", help="training seeds (default 100-103; evaluation uses 0-4)")
+    tr.add_argument("--episode-slots", type=int, default=3000, help="system slots per episode (default 3000)")
+    tr.add_argument("--steps", type=int, default=8000, help="path steps in all (default 8000)")
+    tr.add_argument("--init-seed", type=int, default=0, help="seed of the network, sampling and exploration")
+    tr.add_argument("--out", type=Path, default=Path("runs/learned.planner"), help="model file to write")
+    tr.add_argument("--eval", action="store_true",
+                    help="evaluate --load-model (default: the shipped model) greedily against greedy and coordinated")
+    tr.add_argument("--load-model", type=Path, help="with --eval: the model file")
+    tr.add_argument("--eval-seeds", default="0-4", help="with --eval: seeds (default 0-4)")
+    tr.add_argument("--eval-slots", type=int, default=10_000, help="with --eval: slots per run (default 10000)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train)
+
+    pr = sub.add_parser("planner-report", help="docs/planner.md: every path policy, K = 6 and 9, 5 seeds (resumable)")
+    pr.add_argument("--config", type=Path, help="scenario TOML file (defaults: the paper's scenario)")
+    pr.add_argument("--uavs", default="6,9", help="fleet sizes (default 6,9)")
+    pr.add_argument("--seeds", default="0-4", help="evaluation seeds (default 0-4)")
+    pr.add_argument("--slots", type=int, default=10_000, help="slots per run (default 10000)")
+    pr.add_argument("--policies", default="random,greedy,coordinated,dqn,learned", help="comma-separated")
+    pr.add_argument("--results", type=Path, default=Path("runs/planner-report"),
+                    help="one JSON per run; runs already there are not run again")
+    pr.add_argument("--out", type=Path, default=Path("docs/planner.md"), help="markdown to write")
+    pr.add_argument("--notes", type=Path, help="markdown appended after the tables")
+    pr.add_argument("--render", action="store_true", help="only rewrite the markdown from the results")
+    pr.add_argument("--path-only", action="store_true",
+                    help="rules and the learned planner on the path layer alone: the same urgency, ~3x faster, "
+                         "no queue or power figures (dqn always runs the whole engine)")
+    pr.set_defaults(func=cmd_planner_report)
 
     upp = sub.add_parser("up", help="run twin, cloud and K agents as separate processes over Zenoh")
     add_scenario_args(upp)

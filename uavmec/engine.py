@@ -19,19 +19,23 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from agents.pilot import agent_streams, decide, observation_of
+from agents.pilot import AgentStreams, Choice, agent_streams, decide, observation_of
+from cloud.coverage_learner import CoverageLearner, CoverageTraining
 from cloud.learning import FrameChain, Transition, make_learner
 from cloud.network import acting_params
 from core.allocate import Allocate, allocate_and_serve, allocator_for
 from core.books import Books
 from core.choices import POLICIES, AllocatorName, PolicyName, needs_square
 from core.config import Scenario
+from core.coverage import COARSE_CELL_M, ScoringNet, coordinated_actions, learned_actions, sole_removal
 from core.edge import QueueStep
 from core.kinematics import waypoints
 from core.lyapunov import ALLOCATORS, SlotAllocation
 from core.qnet import ActingNet, Policy
 from core.reward import path_step_reward
+from core.streams import Stream, rng, torch_seed
 from twin import world as w
+from uavmec.planner_model import load_planner, save_planner
 from uavmec.runlog import RunLog
 
 FloatArray = NDArray[np.float64]
@@ -47,8 +51,9 @@ class RunOptions:
     alloc: AllocatorName = "lyapunov"
     """a key of core.lyapunov.ALLOCATORS."""
     learn: bool = True
-    """dqn only: train online (False evaluates the loaded network greedily, without exploration)."""
+    """dqn and learned: train online (False evaluates the loaded network greedily, without exploration)."""
     load_model: Path | None = None
+    """dqn: a learner checkpoint; learned: a planner model file (default: the shipped one)."""
     save_model: Path | None = None
     progress: bool = True
 
@@ -59,8 +64,8 @@ class RunOptions:
             raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
         if self.alloc not in ALLOCATORS:
             raise ValueError(f"alloc must be one of {tuple(ALLOCATORS)}, got {self.alloc!r}")
-        if self.load_model is not None and self.policy != "dqn":
-            raise ValueError("--load-model needs --policy dqn")
+        if self.load_model is not None and self.policy not in ("dqn", "learned"):
+            raise ValueError("--load-model needs --policy dqn or learned")
         if not self.learn and self.load_model is None and self.policy == "dqn":
             raise ValueError("evaluating a DQN without learning needs --load-model")
 
@@ -125,6 +130,7 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
     net = (Policy(scn.learning, sps, ActingNet(acting_params(learner.online), scn.learning.grid))
            if learner is not None else None)
     learning = dqn and opts.learn
+    planner = CoveragePlanner(scn, opts) if opts.policy in ("coordinated", "learned") else None
     alloc = allocator_for(scn, opts.alloc)
     weights = np.full(k, 1.0 / k)
     log = RunLog.empty(opts.slots, k)
@@ -141,9 +147,13 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
         if pending is not None and learner is not None and obs is not None:
             loss = frames.learn(learner, pending, obs, step)  # steps 6-8 for the previous path step
             losses += [] if loss is None else [loss]
-        choice = decide(opts.policy, step, square, obs, state.uav_xy, ids, scn, agents, net,
-                        explore_on=opts.learn)
+        if planner is not None and square is not None:
+            choice = planner.decide(static, state, square, agents)
+        else:
+            choice = decide(opts.policy, step, square, obs, state.uav_xy, ids, scn, agents, net,
+                            explore_on=opts.learn)
         n = min(sps, opts.slots - slot)
+        phi_start = state.sensors.staleness
 
         def on_slot(t: int, out: w.SlotOutcome, served: QueueStep, a: SlotAllocation, xy: FloatArray,
                     actions: NDArray[np.int64] = choice.actions) -> None:
@@ -159,6 +169,8 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
         if learning and choice.observation is not None:
             pending = Transition(choice.observation, None, choice.actions,
                                  path_step_reward(collected, scn.learning))
+        if planner is not None:
+            planner.flown(static, phi_start, state, n)
         step += 1
         if opts.progress and step % 20 == 0:
             bar.set_postfix(urgency=f"{log.urgency[slot - 1]:.1f}", queue=f"{log.queue_bits[slot - 1].mean():.3g}")
@@ -171,5 +183,70 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
     books = Books(state.generated_bits, w.sensor_buffer_bits(state), int(queue.sum()), processed, offloaded)
     if opts.save_model is not None and learner is not None:
         learner.save(opts.save_model)
-    return RunResult(log, static, state, books, learner.grad_steps if learner is not None else 0,
-                     float(np.mean(losses)) if losses else float("nan"), time.perf_counter() - t0)
+    if planner is not None:
+        planner.finish(opts.save_model)
+        losses += planner.losses
+    steps = learner.grad_steps if learner is not None else planner.train_steps if planner is not None else 0
+    return RunResult(log, static, state, books, steps, float(np.mean(losses)) if losses else float("nan"),
+                     time.perf_counter() - t0)
+
+
+class CoveragePlanner:
+    """The coordinated rule and the learned planner in the engine (all K UAVs at once), with the learned
+    planner's online learning (one gradient step per path step, acting on the newest weights)."""
+
+    def __init__(self, scn: Scenario, opts: RunOptions) -> None:
+        self.scn, self.policy = scn, opts.policy
+        self.net: ScoringNet | None = None
+        self.learner: CoverageLearner | None = None
+        self.meta: dict[str, object] = {}
+        if opts.policy == "learned":
+            self.net, self.meta = load_planner(opts.load_model)
+            if opts.learn:
+                # online from a trained model: learn from the first full minibatch on
+                self.learner = CoverageLearner(CoverageTraining(warmup=128),
+                                               init_seed=torch_seed(scn.seed, Stream.LEARNER_INIT),
+                                               rng=rng(scn.seed, Stream.LEARNER_SAMPLING))
+                self.learner.load_scoring(self.net)
+        self.prev_xy: FloatArray | None = None
+        self.pending: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None
+        self.rewards: FloatArray | None = None
+        self.losses: list[float] = []
+
+    @property
+    def train_steps(self) -> int:
+        return self.learner.grad_steps if self.learner is not None else 0
+
+    def decide(self, static: w.WorldStatic, state: w.WorldState, square: FloatArray,
+               agents: list[AgentStreams]) -> Choice:
+        xy = state.uav_xy
+        if self.policy == "coordinated":
+            return Choice(coordinated_actions(square, xy, self.scn, [a.policy for a in agents]), None, 0.0)
+        assert self.net is not None
+        eps = self.learner.cfg.eps_end if self.learner is not None else 0.0
+        coarse = w.urgency_grid(static, state, COARSE_CELL_M)
+        ids = np.arange(len(xy))
+        scored = learned_actions(self.net, square, xy, self.prev_xy, ids, coarse, self.scn, eps,
+                                 [a.exploration for a in agents])
+        if self.learner is not None:
+            if self.pending is not None and self.rewards is not None:
+                self.learner.observe(self.pending[0], self.pending[1], self.rewards, scored.features)
+                loss = self.learner.train_step()
+                if loss is not None:
+                    self.losses.append(loss)
+                    self.net = self.learner.scoring_net()  # acts from the next step on
+            self.pending = (scored.features, scored.actions)
+        self.prev_xy = xy.copy()
+        return Choice(scored.actions, None, eps)
+
+    def flown(self, static: w.WorldStatic, phi_start: FloatArray, state: w.WorldState, slots: int) -> None:
+        """After a path step's slots: the learned planner's rewards of that step."""
+        if self.learner is None:
+            return
+        f, cov = static.field, state.coverage
+        self.rewards = sole_removal(f.x_m, f.y_m, cov.sensor, cov.uav, phi_start, state.sensors.staleness, slots,
+                                    state.uav_xy, self.scn.fleet.coverage_radius_m, len(state.uav_xy))
+
+    def finish(self, save_model: Path | None) -> None:
+        if save_model is not None and self.net is not None:
+            save_planner(self.net, save_model, {**self.meta, "online_steps": self.train_steps})

@@ -1,0 +1,168 @@
+"""docs/planner.md from full engine runs: every path policy at K = 6 and 9 over 5 seeds (`uavmec planner-report`).
+
+Each run is one `uavmec.engine.run` (the whole model: sensors, coverage, allocation, queues) and leaves
+one JSON file in the results folder, so an interrupted report resumes where it stopped; `--render`
+rewrites the markdown from whatever results are there.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.config import Scenario
+from uavmec.engine import RunOptions, run
+from uavmec.planner_model import DEFAULT_MODEL, load_planner
+from uavmec.train import ci95, fly
+
+POLICY_ORDER = ("random", "greedy", "coordinated", "dqn", "learned")
+RUN_ORDER = ("greedy", "coordinated", "learned", "random", "dqn")
+"""the order runs are made in: the comparison that matters first, the paper's slow DQN last."""
+LABEL = {"random": "random", "greedy": "greedy", "coordinated": "coordinated (sequential greedy + look-ahead)",
+         "dqn": "paper DQN (online, as the paper)", "learned": "learned (shipped model, greedy)"}
+
+
+DESIGN = """## The planners
+
+- **greedy**: each UAV moves to the neighbouring position whose coverage disc holds the most Phi, over
+  the cells of its 252 m square that no other UAV covers now.
+- **coordinated** (the best hand-written rule we have): sequential greedy with look-ahead. UAVs decide
+  in turn; UAV k scores each action by its disc's free Phi 8, 24 and 48 m along the heading (weights 1,
+  0.5, 0.25), where cells inside the discs UAVs < k chose for the next step, and the other UAVs' current
+  discs, count as covered.
+- **learned**: `core.coverage.ScoringNet`. Per action nine features (the three look-ahead disc values, a
+  pull towards the stale data of the UAV's own region on a coarse 20 m map of the whole area at scales
+  60 and 150 m, the disc's share inside the area and inside others' claims, a hover flag, how stale the
+  surroundings are against the area). Others' next positions are predicted from their last move (no
+  message beyond the positions agents already have); the coarse map is what the twin's UrgencyMap
+  carries. Score = a fixed prior (the look-ahead weights plus the pull) + 0.3 tanh(MLP 9-64-64-1), one
+  network shared by all UAVs, trained centrally (`cloud.coverage_learner`: replay, Adam, Huber loss,
+  target network, dueling value head, 20-step returns of a difference reward: the staleness a UAV
+  removed from sensors only it covers). 4.9 k parameters, a 20 KB model file.
+- **dqn**: the paper's (84 x 84 Mnih CNN, reward = bits collected), learning online as in the paper.
+
+Where the gain comes from (lab, docs in the notes below): the pull term (global information) gives
+most of it; the learned correction has so far tied its own prior.
+"""
+
+
+def result_path(results: Path, policy: str, k: int, seed: int, slots: int) -> Path:
+    return results / f"{policy}-K{k}-seed{seed}-{slots}.json"
+
+
+def one_run(base: Scenario, policy: str, k: int, seed: int, slots: int, path_only: bool = False) -> dict[str, Any]:
+    """One run's figures; path_only (not for dqn): the path layer alone (`uavmec.train.fly`), whose urgency
+    equals a full run's (path planning never reads queues or allocations), without queue and power."""
+    if path_only and policy != "dqn":
+        net = load_planner(DEFAULT_MODEL)[0] if policy == "learned" else None
+        t0 = time.perf_counter()
+        u = fly(base, k, seed, slots, policy, net)
+        wall = time.perf_counter() - t0
+        return {"policy": policy, "uavs": k, "seed": seed, "slots": slots, "mean_urgency": float(u.mean()),
+                "std_urgency": float(u.std()), "mean_queue_bits": float("nan"), "mean_power_w": float("nan"),
+                "deciles": [float(d.mean()) for d in np.array_split(u, 10)], "wall_s": wall,
+                "slots_per_s": slots / wall, "train_steps": 0, "path_only": True}
+    scn = base.with_(fleet={"count": k}, seed=seed)
+    opts = RunOptions(slots=slots, policy=policy, learn=policy == "dqn", progress=False)  # type: ignore[arg-type]
+    r = run(scn, opts)
+    dec = np.array_split(r.log.urgency, 10)
+    return {"policy": policy, "uavs": k, "seed": seed, "slots": slots,
+            "mean_urgency": float(r.log.urgency.mean()), "std_urgency": float(r.log.urgency.std()),
+            "mean_queue_bits": float(r.log.queue_bits.mean()), "mean_power_w": float(r.log.weighted_power_w.mean()),
+            "deciles": [float(d.mean()) for d in dec], "wall_s": r.wall_s, "slots_per_s": slots / r.wall_s,
+            "train_steps": r.train_steps}
+
+
+def collect(base: Scenario, results: Path, policies: tuple[str, ...], uavs: tuple[int, ...], seeds: tuple[int, ...],
+            slots: int, log: Any = print, path_only: bool = False) -> None:
+    """Run whatever is missing (cheap policies first, so a partial report has them)."""
+    results.mkdir(parents=True, exist_ok=True)
+    for policy in policies:
+        for k in uavs:
+            for seed in seeds:
+                p = result_path(results, policy, k, seed, slots)
+                if p.exists():
+                    continue
+                t0 = time.perf_counter()
+                res = one_run(base, policy, k, seed, slots, path_only)
+                p.write_text(json.dumps(res, indent=1) + "\n")
+                log(f"{policy} K={k} seed {seed}: mean urgency {res['mean_urgency']:.1f} "
+                    f"({time.perf_counter() - t0:.0f} s)")
+
+
+def _fmt(m: float, h: float, digits: int = 1) -> str:
+    if not np.isfinite(m):
+        return "(path layer only)"
+    return f"{m:.{digits}f} ± {h:.{digits}f}"
+
+
+def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ...], slots: int,
+           notes: str = "") -> str:
+    """The markdown report from the results folder (missing runs are listed, not invented)."""
+    _, meta = load_planner(DEFAULT_MODEL)
+    lines = ["# Path planners compared", "",
+             f"Generated by `uavmec planner-report` from full engine runs (`uavmec.engine.run`, Lyapunov allocation): "
+             f"SPEC defaults, sight 3, {slots} slots, seeds {', '.join(map(str, seeds))} (the learned model was "
+             f"trained on other seeds: `{meta.get('trained_by', '?')}`). Figures: mean over the seeds ± the "
+             "half-width of a 95 % t-interval.", "", DESIGN]
+    rows: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for policy in POLICY_ORDER:
+        for k in uavs:
+            for seed in seeds:
+                p = result_path(results, policy, k, seed, slots)
+                if p.exists():
+                    rows.setdefault((policy, k), []).append(json.loads(p.read_text()))
+    for k in uavs:
+        lines += [f"## K = {k}", "", "| policy | runs | mean urgency | std of urgency | mean queue (Mbit) | "
+                  "mean power (W) | slots/s |", "|---|---|---|---|---|---|---|"]
+        for policy in POLICY_ORDER:
+            got = rows.get((policy, k), [])
+            if not got:
+                lines.append(f"| {LABEL[policy]} | 0 | (not run) | | | | |")
+                continue
+            u = ci95([g["mean_urgency"] for g in got])
+            s = ci95([g["std_urgency"] for g in got])
+            q = ci95([g["mean_queue_bits"] / 1e6 for g in got])
+            pw = ci95([g["mean_power_w"] for g in got])
+            sps = float(np.mean([g["slots_per_s"] for g in got]))
+            lines.append(f"| {LABEL[policy]} | {len(got)} | {_fmt(*u)} | {_fmt(*s)} | {_fmt(*q, 2)} | "
+                         f"{_fmt(*pw, 2)} | {sps:.0f} |")
+        rules = [(ci95([g["mean_urgency"] for g in rows[(p, k)]])[0], p)
+                 for p in ("greedy", "coordinated") if rows.get((p, k))]
+        best_rule = min(rules) if rules else None
+        learned = rows.get(("learned", k))
+        if best_rule is not None and learned:
+            m = ci95([g["mean_urgency"] for g in learned])[0]
+            lines += ["", f"Learned vs the best hand-written rule ({best_rule[1]}): "
+                      f"{100 * (1 - m / best_rule[0]):+.1f} % lower mean urgency (target: >= 15 %)."]
+        lines += ["", f"Per-decile mean urgency at K = {k} (mean over seeds; deciles of {slots // 10} slots):", "",
+                  "| policy | " + " | ".join(f"d{i + 1}" for i in range(10)) + " |", "|---|" + "---|" * 10]
+        for policy in POLICY_ORDER:
+            got = rows.get((policy, k), [])
+            if got:
+                d = np.mean([g["deciles"] for g in got], axis=0)
+                lines.append(f"| {policy} | " + " | ".join(f"{v:.0f}" for v in d) + " |")
+        lines.append("")
+    if notes:
+        lines += [notes, ""]
+    text = "\n".join(lines)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    return text
+
+
+def cmd_planner_report(base: Scenario, args: Any) -> int:
+    from uavmec.train import parse_ints
+
+    uavs, seeds = parse_ints(args.uavs), parse_ints(args.seeds)
+    policies = tuple(p for p in RUN_ORDER if p in args.policies.split(","))
+    if not args.render:
+        collect(base, args.results, policies, uavs, seeds, args.slots, path_only=args.path_only)
+    notes = args.notes.read_text() if args.notes else ""
+    render(args.results, args.out, uavs, seeds, args.slots, notes)
+    print(f"-> {args.out}")
+    return 0

@@ -1,0 +1,235 @@
+"""`uavmec train`: train the learned coverage planner offline, or evaluate a model (`--eval`).
+
+Training flies the path layer of the engine (twin.world: moves, arrivals, coverage, freshness; the
+resource allocator changes no urgency and is skipped), episode after episode over the given fleet
+sizes and seeds, with one central learner (cloud.coverage_learner) shared by every UAV. It writes the
+model file, a learning curve (PNG and CSV) and prints where it went.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from agents.pilot import agent_streams
+from cloud.coverage_learner import CoverageLearner, CoverageTraining
+from core.config import Scenario
+from core.coverage import COARSE_CELL_M, ScoringNet, coordinated_actions, learned_actions, sole_removal
+from core.kinematics import waypoints
+from core.streams import Stream, rng, torch_seed
+from twin import world as w
+from uavmec.planner_model import load_planner, save_planner
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    uavs: tuple[int, ...] = (6, 9)
+    seeds: tuple[int, ...] = (100, 101, 102, 103)
+    """training worlds; keep them apart from evaluation seeds (docs/planner.md evaluates on 0-4)."""
+    episode_slots: int = 3000
+    steps: int = 8000
+    """path steps in all (one gradient step each once the replay is warm)."""
+    init_seed: int = 0
+    progress: bool = True
+
+
+def parse_ints(text: str) -> tuple[int, ...]:
+    """'6,9' or '100-103' or '1,4-6' -> a tuple of ints."""
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if "-" in part[1:]:
+            a, b = part.split("-", 1)
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    if not out:
+        raise ValueError(f"no numbers in {text!r}")
+    return tuple(out)
+
+
+class PathWorld:
+    """One episode of the path layer: positions, sensors and coverage, no queues or allocation."""
+
+    def __init__(self, scn: Scenario) -> None:
+        self.scn = scn
+        self.static, self.state, self.streams = w.make_world(scn)
+        self.agents = [agent_streams(scn.seed, i) for i in range(scn.fleet.count)]
+        self.prev_xy: NDArray[np.float64] | None = None
+        self.urgency: list[float] = []
+
+    def square(self) -> NDArray[np.float64]:
+        return w.square_sums(self.static, self.state, self.state.uav_xy)
+
+    def coarse(self) -> NDArray[np.float64]:
+        return w.urgency_grid(self.static, self.state, COARSE_CELL_M)
+
+    def fly(self, actions: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Move and run one path step's slots; the step's difference rewards (K,)."""
+        scn = self.scn
+        self.prev_xy = self.state.uav_xy.copy()
+        self.state = w.move_uavs(self.static, self.state,
+                                 waypoints(self.state.uav_xy, actions, scn.fleet.step_m, scn.area), self.streams)
+        phi0 = self.state.sensors.staleness
+        n = scn.fleet.slots_per_step
+        for _ in range(n):
+            out = w.run_slot(self.static, self.state, self.streams)
+            self.state = out.state
+            self.urgency.append(out.urgency)
+        f, cov = self.static.field, self.state.coverage
+        return sole_removal(f.x_m, f.y_m, cov.sensor, cov.uav, phi0, self.state.sensors.staleness, n,
+                            self.state.uav_xy, scn.fleet.coverage_radius_m, scn.fleet.count)
+
+
+def train(base: Scenario, opts: TrainOptions, cfg: CoverageTraining | None = None,
+          log: Any = None) -> tuple[ScoringNet, list[dict[str, float]]]:
+    """Train from the prior (a zero correction); returns the acting net and one curve row per episode."""
+    learner = CoverageLearner(cfg, init_seed=torch_seed(opts.init_seed, Stream.LEARNER_INIT),
+                              rng=rng(opts.init_seed, Stream.LEARNER_SAMPLING))
+    net = learner.scoring_net()
+    explore = rng(opts.init_seed, Stream.EXPLORATION)
+    curve: list[dict[str, float]] = []
+    bar = tqdm(total=opts.steps, disable=not opts.progress, unit="step", desc="train learned")
+    step = episode = 0
+    t0 = time.perf_counter()
+    while step < opts.steps:
+        k = opts.uavs[episode % len(opts.uavs)]
+        seed = opts.seeds[(episode // len(opts.uavs)) % len(opts.seeds)]
+        world = PathWorld(base.with_(fleet={"count": k}, seed=seed))
+        learner.end_episode()
+        ids = np.arange(k)
+        streams = [explore] * k
+        scored = learned_actions(net, world.square(), world.state.uav_xy, None, ids, world.coarse(), world.scn,
+                                 learner.cfg.epsilon(step), streams)
+        losses: list[float] = []
+        while len(world.urgency) < opts.episode_slots and step < opts.steps:
+            reward = world.fly(scored.actions)
+            nxt = learned_actions(net, world.square(), world.state.uav_xy, world.prev_xy, ids, world.coarse(),
+                                  world.scn, learner.cfg.epsilon(step + 1), streams)
+            learner.observe(scored.features, scored.actions, reward, nxt.features)
+            loss = learner.train_step()
+            if loss is not None:
+                losses.append(loss)
+                net = learner.scoring_net()
+            scored = nxt
+            step += 1
+            bar.update(1)
+            if step % 20 == 0:
+                bar.set_postfix(K=k, seed=seed, urgency=f"{world.urgency[-1]:.1f}")
+        u = np.asarray(world.urgency)
+        curve.append({"episode": episode, "uavs": k, "seed": seed, "path_steps": step, "slots": len(u),
+                      "mean_urgency": float(u.mean()), "last_decile_urgency": float(u[-max(1, len(u) // 10):].mean()),
+                      "mean_loss": float(np.mean(losses)) if losses else float("nan"),
+                      "wall_s": time.perf_counter() - t0})
+        if log is not None:
+            log(curve[-1])
+        episode += 1
+    bar.close()
+    return net, curve
+
+
+def fly(base: Scenario, k: int, seed: int, slots: int, policy: str,
+        net: ScoringNet | None = None) -> NDArray[np.float64]:
+    """Urgency per slot of a greedy (no exploration) path-layer run of the learned planner or a rule (the
+    same numbers a full engine run gives: path planning never reads queues or allocations)."""
+    from agents.planners import greedy_actions, random_actions
+
+    world = PathWorld(base.with_(fleet={"count": k}, seed=seed))
+    ids = np.arange(k)
+    while len(world.urgency) < slots:
+        sq, xy = world.square(), world.state.uav_xy
+        if policy == "learned":
+            assert net is not None
+            acts = learned_actions(net, sq, xy, world.prev_xy, ids, world.coarse(), world.scn, 0.0,
+                                   [a.exploration for a in world.agents]).actions
+        elif policy == "coordinated":
+            acts = coordinated_actions(sq, xy, world.scn, [a.policy for a in world.agents])
+        elif policy == "random":
+            acts = random_actions([a.policy for a in world.agents])
+        else:
+            acts = greedy_actions(sq, xy, xy, ids, world.scn, [a.policy for a in world.agents])
+        world.fly(acts)
+    return np.asarray(world.urgency[:slots])
+
+
+def write_curve(curve: list[dict[str, float]], out: Path) -> tuple[Path, Path]:
+    """The learning curve as CSV and PNG next to the model (`<model>.curve.csv/.png`)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    csv_path, png_path = out.with_suffix(".curve.csv"), out.with_suffix(".curve.png")
+    with open(csv_path, "w", newline="") as fh:
+        wr = csv.DictWriter(fh, fieldnames=list(curve[0]) if curve else ["episode"])
+        wr.writeheader()
+        wr.writerows(curve)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    full = max((int(c["slots"]) for c in curve), default=0)
+    for k in sorted({int(c["uavs"]) for c in curve}):
+        # a cut-off last episode is shorter (and less stale): leave it out of the picture
+        rows = [c for c in curve if int(c["uavs"]) == k and int(c["slots"]) == full]
+        ax.plot([c["path_steps"] for c in rows], [c["mean_urgency"] for c in rows], marker="o", label=f"K={k}")
+    ax.set_xlabel("path steps trained")
+    ax.set_ylabel("episode mean urgency (while exploring)")
+    ax.set_yscale("log")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png_path)
+    plt.close(fig)
+    return csv_path, png_path
+
+
+def ci95(values: list[float]) -> tuple[float, float]:
+    """Mean and the half-width of a 95 % t-interval."""
+    from scipy import stats
+
+    v = np.asarray(values, dtype=np.float64)
+    if v.size < 2:
+        return float(v.mean()), float("nan")
+    return float(v.mean()), float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
+
+
+def evaluate(base: Scenario, net: ScoringNet, uavs: tuple[int, ...], seeds: tuple[int, ...], slots: int,
+             progress: bool = True) -> dict[int, dict[str, tuple[float, float]]]:
+    """Mean urgency (mean, 95 % CI) of greedy, coordinated and the learned net per K over the seeds."""
+    out: dict[int, dict[str, tuple[float, float]]] = {}
+    jobs = [(k, p) for k in uavs for p in ("greedy", "coordinated", "learned")]
+    for k, policy in tqdm(jobs, disable=not progress, desc="evaluate", unit="policy"):
+        out.setdefault(k, {})[policy] = ci95([float(fly(base, k, s, slots, policy, net).mean()) for s in seeds])
+    return out
+
+
+def cmd_train(base: Scenario, args: Any) -> int:
+    if args.eval:
+        net, meta = load_planner(args.load_model)
+        seeds = parse_ints(args.eval_seeds)
+        res = evaluate(base, net, parse_ints(args.uavs), seeds, args.eval_slots, progress=not args.quiet)
+        for k, row in res.items():
+            cells = "  ".join(f"{p} {m:.1f} ± {h:.1f}" for p, (m, h) in row.items())
+            gain = 1.0 - row["learned"][0] / min(row["greedy"][0], row["coordinated"][0])
+            print(f"K={k}, seeds {args.eval_seeds}, {args.eval_slots} slots: {cells}  "
+                  f"(learned {100 * gain:+.1f} % below the best rule)")
+        return 0
+    opts = TrainOptions(uavs=parse_ints(args.uavs), seeds=parse_ints(args.seeds), episode_slots=args.episode_slots,
+                        steps=args.steps, init_seed=args.init_seed, progress=not args.quiet)
+    t0, c0 = time.perf_counter(), time.process_time()
+    net, curve = train(base, opts)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    meta = {"trained_by": f"uavmec train --uavs {args.uavs} --seeds {args.seeds} --episode-slots "
+                          f"{args.episode_slots} --steps {args.steps} --init-seed {args.init_seed}",
+            "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1), "path_steps": opts.steps}
+    save_planner(net, args.out, meta)
+    csv_path, png_path = write_curve(curve, args.out)
+    print(f"trained {opts.steps} path steps in {wall:.0f} s ({cpu:.0f} s of CPU) -> {args.out} "
+          f"({args.out.stat().st_size} bytes), "
+          f"curve {png_path}, {csv_path}")
+    return 0
