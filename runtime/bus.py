@@ -50,6 +50,8 @@ class Endpoints:
     connect: tuple[str, ...] = ()
     extra: dict[str, Any] = field(default_factory=dict)
     """merged into the config (security settings)."""
+    connect_timeout_s: float | None = None
+    """how long opening a session waits for the `connect` locators (None: it keeps trying, for ever)."""
 
     def config(self) -> zenoh.Config:
         conf: dict[str, Any] = {
@@ -60,11 +62,49 @@ class Endpoints:
             # so peers that all connect to one peer find each other and link directly.
             "scouting": {"multicast": {"enabled": False}, "delay": 0},
         }
-        if self.connect:  # a router or peer that is not up yet: keep trying instead of failing at open
-            conf["connect"].update({"timeout_ms": {"router": -1, "peer": -1, "client": -1},
-                                    "exit_on_failure": {"router": False, "peer": False, "client": False}})
+        if self.connect:  # a router or peer that is not up yet: keep trying (for connect_timeout_s) at open
+            bounded = self.connect_timeout_s is not None
+            ms = round(self.connect_timeout_s * 1000) if self.connect_timeout_s is not None else -1
+            conf["connect"].update({"timeout_ms": {"router": ms, "peer": ms, "client": ms},
+                                    "exit_on_failure": {"router": bounded, "peer": bounded, "client": bounded}})
         _merge(conf, self.extra)
         return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def open_session(endpoints: Endpoints) -> zenoh.Session:
+    """zenoh.open, giving up after `endpoints.connect_timeout_s` with one line naming the endpoints
+    (TimeoutError).
+
+    zenoh.open waits in native code (a client's open blocks until its router answers), and a signal
+    handler runs only between Python bytecodes: a main thread inside zenoh.open ignored SIGTERM and
+    Ctrl-C until it returned. The main thread therefore opens from a helper thread and waits on it
+    with an interruptible join, so SIGINT and SIGTERM end a service that is still connecting."""
+    config = endpoints.config()
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["session"] = zenoh.open(config)
+        except BaseException as err:  # handed to the caller
+            box["error"] = err
+
+    if threading.current_thread() is threading.main_thread():
+        opener = threading.Thread(target=run, name="zenoh-open", daemon=True)
+        opener.start()
+        while opener.is_alive():
+            opener.join(0.2)
+    else:
+        run()
+    err = box.get("error")
+    if err is None:
+        session: zenoh.Session = box["session"]
+        return session
+    if (isinstance(err, zenoh.ZError) and endpoints.connect_timeout_s is not None
+            and "Unable to connect" in str(err)):
+        who = "router" if endpoints.mode == "client" else "router or peer"
+        raise TimeoutError(f"no Zenoh {who} answered at {', '.join(endpoints.connect)} within "
+                           f"{endpoints.connect_timeout_s:g} s (is it running? is the locator right?)") from err
+    raise err
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> None:
@@ -92,7 +132,7 @@ class Bus:
     def __init__(self, keys: Keys, endpoints: Endpoints, service: str, *, inbox_size: int = 100_000) -> None:
         self.keys = keys
         self.service = service
-        self.session = zenoh.open(endpoints.config())
+        self.session = open_session(endpoints)
         self.inbox: queue.Queue[Inbound] = queue.Queue(maxsize=inbox_size)
         self.rejects = Rejects(service, log)
         self.rejected = self.rejects.counts

@@ -14,6 +14,8 @@ from protocol.messages import BUS_DROPPED, Health, RunMeta
 from runtime.bus import Bus, Endpoints
 
 log = logging.getLogger("uavmec.service")
+CONNECT_TIMEOUT_S = 30.0
+"""how long a service waits for its --connect locators (a router, a peer) before it gives up."""
 
 
 @dataclass(frozen=True)

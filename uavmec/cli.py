@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 
 from core.choices import ALLOCATOR_NAMES, POLICIES, SIM_ONLY_POLICIES
 from core.config import ConfigError, Scenario, load_scenario
-from runtime.service import ServiceError, ServiceOptions
+from runtime.service import CONNECT_TIMEOUT_S, ServiceError, ServiceOptions
 
 if TYPE_CHECKING:
     from runtime.bus import Bus, Endpoints
@@ -104,6 +104,8 @@ def add_network_args(p: argparse.ArgumentParser, *, run_id_default: str | None =
     p.add_argument("--zenoh-config", type=Path, metavar="FILE",
                    help="JSON merged into the Zenoh session configuration (e.g. the secure profile's "
                         "credentials: OUT/secure/<service>.json)")
+    p.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
+                   help=f"seconds to wait for the --connect locators before giving up (default {CONNECT_TIMEOUT_S:g})")
 
 
 def add_timing_args(p: argparse.ArgumentParser) -> None:
@@ -130,12 +132,17 @@ def service_options(args: argparse.Namespace) -> ServiceOptions:
                           map_every=getattr(args, "map_every", 4))
 
 
-def _open_bus(args: argparse.Namespace, service: str) -> tuple[ServiceOptions, Bus]:
+def _open_bus(args: argparse.Namespace, service: str, connect_timeout_s: float | None = None
+              ) -> tuple[ServiceOptions, Bus]:
+    import dataclasses
+
     from protocol.keys import Keys
     from runtime.bus import Bus
 
     opts = service_options(args)
-    return opts, Bus(Keys(opts.run_id), opts.endpoints, service)
+    endpoints = opts.endpoints if connect_timeout_s is None else dataclasses.replace(
+        opts.endpoints, connect_timeout_s=connect_timeout_s)
+    return opts, Bus(Keys(opts.run_id), endpoints, service)
 
 
 def _service_setup(*, torch: bool = True) -> None:
@@ -233,8 +240,12 @@ def _sim_only_refused(policy: str) -> None:
 
 def cmd_up(args: argparse.Namespace) -> int:
     _sim_only_refused(args.policy)
+    from uavmec.preflight import check_up
+
+    check_up(load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key, gcs=args.gcs,
+             record=args.record, out=args.out, connect=args.connect, connect_timeout_s=args.connect_timeout)
     from cloud.network import configure_torch
-    from uavmec.launcher import UpOptions, up
+    from uavmec.launcher import UpOptions, final_line, up
     from uavmec.simulate import options_from_args
 
     configure_torch(1)
@@ -245,11 +256,9 @@ def cmd_up(args: argparse.Namespace) -> int:
                      realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
                      mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every,
-                     weights_every=args.weights_every)
+                     weights_every=args.weights_every, connect_timeout_s=args.connect_timeout)
     summary = up(scenario_from_args(args), opts)
-    print(f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
-          f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
-          f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
+    print(final_line(summary, args.out))  # with what went wrong, if anything
     return 0
 
 
@@ -264,7 +273,8 @@ def _endpoints_of(args: argparse.Namespace) -> Endpoints:
 
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
     extra = json.loads(args.zenoh_config.read_text()) if getattr(args, "zenoh_config", None) else {}
-    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra)
+    return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra,
+                     connect_timeout_s=getattr(args, "connect_timeout", CONNECT_TIMEOUT_S))
 
 
 def _stop_on_signals() -> threading.Event:
@@ -369,6 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
     upp.add_argument("--run-id", help="the run's id (default: a fresh one)")
     upp.add_argument("--connect", action="append", default=[], metavar="LOCATOR",
                      help="join a Zenoh router (tcp/HOST:PORT) instead of the embedded loopback peers")
+    upp.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT_S, metavar="S",
+                     help=f"seconds `up` and each service wait for --connect before giving up "
+                          f"(default {CONNECT_TIMEOUT_S:g})")
     upp.add_argument("--realtime", action="store_true", help="a slot every tau/speed of wall time, never waiting")
     upp.add_argument("--speed", type=float, default=1.0, help="real time: simulated seconds per wall second")
     upp.add_argument("--answer-timeout", type=float, default=120.0,
@@ -483,6 +496,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from runtime.lifeline import follow_parent
+
+    follow_parent()  # a child of `uavmec up` ends with it
     args = build_parser().parse_args(argv)
     try:
         code: int = _profiled(args) if os.environ.get("UAVMEC_PROFILE") else args.func(args)

@@ -17,6 +17,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from collections.abc import Iterator
@@ -29,9 +30,12 @@ from tqdm import tqdm
 from core.config import Scenario, save_scenario
 from protocol.keys import Topic, health_topic
 from runtime.bus import Bus, Endpoints, free_port
+from runtime.lifeline import PARENT_ENV
 from runtime.mailbox import Mailbox
+from runtime.service import CONNECT_TIMEOUT_S
 from uavmec.engine import RunOptions
 from uavmec.monitor import RunAssembler
+from uavmec.preflight import check_up, error_lines
 from uavmec.runlog import distributed_identity, summarize, write_outputs
 from uavmec.secure import OBSERVER, Profile, service_users, write_profile
 
@@ -69,6 +73,8 @@ class UpOptions:
     """path steps between the cloud's weight broadcasts."""
     checkpoint_every: int = 50
     """path steps between the cloud's crash checkpoints (OUT/cloud.ckpt; a restarted cloud resumes from it)."""
+    connect_timeout_s: float = CONNECT_TIMEOUT_S
+    """how long `up` and each service wait for the `connect` locators before giving up."""
     secure: bool = False
     """the secure profile (uavmec.secure): a router with authentication and access control on
     loopback, every service a client with its own credentials, MAVLink signing on."""
@@ -89,6 +95,8 @@ class Child:
     argv: list[str]
     proc: subprocess.Popen[bytes]
     log_file: IO[bytes]
+    log_start: int = 0
+    """where this process's part of the log begins (a restarted service appends to its log)."""
 
 
 def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: list[list[str]]) -> dict[str, list[str]]:
@@ -139,22 +147,28 @@ def with_mavlink(opts: UpOptions, k: int) -> UpOptions:
 
 def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
     """This process's endpoints and the endpoint arguments of each of the n services."""
+    timeout = ["--connect-timeout", f"{opts.connect_timeout_s:g}"]
     if opts.connect:
         connect = [arg for c in opts.connect for arg in ("--connect", c)]
-        args = [list(connect) for _ in range(n)]
-        return Endpoints(mode="peer", connect=opts.connect), args
+        args = [[*connect, *timeout] for _ in range(n)]
+        return Endpoints(mode="peer", connect=opts.connect, connect_timeout_s=opts.connect_timeout_s), args
     hub = f"tcp/127.0.0.1:{free_port()}"
     return Endpoints(mode="peer", listen=(hub,)), [
-        ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub] for _ in range(n)]
+        ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub, *timeout] for _ in range(n)]
 
 
 def _start(name: str, cmd: list[str], argv: list[str], out: Path, env: dict[str, str], *,
            append: bool = False) -> Child:
-    """Start `cmd argv` (argv: the service's own arguments), logging to OUT/logs/<name>.log."""
+    """Start `cmd argv` (argv: the service's own arguments), logging to OUT/logs/<name>.log.
+
+    Each child leads a process group of its own (a Ctrl-C at the terminal reaches `up` alone, which
+    stops them in order) and follows this process (runtime.lifeline: it ends when `up` dies, even by
+    SIGKILL)."""
     f = open(out / "logs" / f"{name}.log", "ab" if append else "wb")  # closed in stop_children
-    proc = subprocess.Popen([*cmd, *argv], stdout=f, stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                            preexec_fn=_die_with_parent)
-    return Child(name, argv, proc, f)
+    start = f.tell()
+    proc = subprocess.Popen([*cmd, *argv], stdout=f, stderr=subprocess.STDOUT,
+                            env={**env, PARENT_ENV: str(os.getpid())}, start_new_session=True)
+    return Child(name, argv, proc, f, start)
 
 
 @contextlib.contextmanager
@@ -166,18 +180,35 @@ def _stopping_on_error(children: list[Child]) -> Iterator[None]:
         raise
 
 
+class ServiceFailed(RuntimeError):
+    """A service of the run exited with an error and is not started again; the message carries its
+    own last error line(s) and its log's path."""
+
+
 def _mind(children: list[Child], restarts: collections.Counter[str], cmd: list[str], out: Path,
-          env: dict[str, str]) -> None:
+          env: dict[str, str], failures: dict[str, tuple[int, tuple[str, ...]]] | None = None) -> None:
     """A service that failed ends the run, except an agent or the cloud: it is started again (up to
-    MAX_RESTARTS times). An agent rejoins at the next path step with the latest weights and the twin
-    hands its queue back (twin.ledger); the cloud resumes from its checkpoint at the next path step."""
+    MAX_RESTARTS times), unless it failed the same way as the last time (same exit code, same error
+    line: a restart would only fail again). An agent rejoins at the next path step with the latest
+    weights and the twin hands its queue back (twin.ledger); the cloud resumes from its checkpoint at
+    the next path step."""
+    failures = {} if failures is None else failures
     for i, c in enumerate(children):
         if c.proc.poll() in (None, 0):
             continue
+        code, path = c.proc.returncode, out / "logs" / f"{c.name}.log"
+        c.log_file.flush()
+        said = tuple(error_lines(path, since=c.log_start))
+        why = f"{c.name} exited with code {code}" + (": " + " / ".join(said) if said else "") + f" (log: {path})"
+        again = said and failures.get(c.name) == (code, said)
+        if again:
+            raise ServiceFailed(f"{why}; it failed the same way twice, so it is not started again")
         if not c.name.startswith(RESTARTABLE) or restarts[c.name] >= MAX_RESTARTS:
-            raise RuntimeError(f"{c.name} exited with code {c.proc.returncode}; see {out}/logs/{c.name}.log")
+            raise ServiceFailed(why)
+        failures[c.name] = (code, said)
         restarts[c.name] += 1
-        log.warning("%s exited with code %s: restarting it (%d)", c.name, c.proc.returncode, restarts[c.name])
+        log.warning("%s exited with code %s: restarting it (%d)%s", c.name, code, restarts[c.name],
+                    "; it said: " + " / ".join(said) if said else "")
         c.log_file.close()
         children[i] = _start(c.name, cmd, c.argv, out, env, append=True)
 
@@ -193,37 +224,120 @@ def _secure(opts: UpOptions, k: int) -> tuple[UpOptions, dict[str, list[str]], P
             {"router": router}, profile)
 
 
-def _die_with_parent() -> None:
-    """In the child, before exec: get SIGTERM when the launcher dies (Linux), so no service outlives it."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
-    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period; by PID."""
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-        alive = [c for c in children if c.proc.poll() is None]
-        if not alive:
-            break
-        for c in alive:
-            try:
-                c.proc.send_signal(sig)
-            except ProcessLookupError:
-                pass
-        deadline = time.monotonic() + grace_s
-        while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
-            time.sleep(0.05)
-    for c in children:
-        c.log_file.close()
+    """SIGINT, then SIGTERM, then SIGKILL, each after a grace period, to each child's process group.
+    A second interrupt meanwhile (Ctrl-C again, SIGTERM) skips to SIGKILL."""
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            alive = [c for c in children if c.proc.poll() is None]
+            if not alive:
+                break
+            for c in alive:
+                _signal_group(c, sig)
+            deadline = time.monotonic() + grace_s
+            while time.monotonic() < deadline and any(c.proc.poll() is None for c in alive):
+                time.sleep(0.05)
+    finally:  # also on KeyboardInterrupt: nothing outlives `up`
+        for c in children:
+            if c.proc.poll() is None:
+                _signal_group(c, signal.SIGKILL)
+        for c in children:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                c.proc.wait(timeout=grace_s)
+            c.log_file.close()
+
+
+def _signal_group(c: Child, sig: int) -> None:
+    """`sig` to the child's process group (its own, start_new_session), else to the child alone."""
+    try:
+        os.killpg(c.proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        with contextlib.suppress(ProcessLookupError):
+            c.proc.send_signal(sig)
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM ends `up` as Ctrl-C does (KeyboardInterrupt: its children are stopped), main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_term(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, before)
+
+
+def preflight(opts: UpOptions) -> None:
+    """Check what `up` can before it starts anything (`uavmec.preflight.check_up`)."""
+    check_up(load_model=opts.run.load_model, save_model=opts.run.save_model, mavlink_key=opts.mavlink_key,
+             gcs=opts.gcs, record=opts.record, out=opts.out, connect=opts.connect,
+             connect_timeout_s=opts.connect_timeout_s)
+
+
+def checkpoint_bytes(path: Path) -> int:
+    """The size on disk of the cloud's crash checkpoint (the file and its replay folder, if any)."""
+    total = path.stat().st_size if path.is_file() else 0
+    folder = path.with_name(path.name + ".replay")
+    if folder.is_dir():
+        total += sum(f.stat().st_size for f in folder.iterdir() if f.is_file())
+    return total
+
+
+def _count(by: dict[str, Any]) -> str:
+    return ", ".join(f"{name} {n}" for name, n in sorted(by.items()) if n)
+
+
+def trouble(summary: dict[str, Any]) -> list[str]:
+    """What went wrong in a run, one phrase each, only what is non-zero: fallback slots, deadline misses,
+    answers the twin went on without, inputs refused by service, bus drops, restarts."""
+    out = []
+    if summary.get("fallback_slots"):
+        out.append(f"{summary['fallback_slots']} fallback slots (no allocation in time: the agents' safe rule)")
+    if summary.get("deadline_misses"):
+        pairs = summary["slots"] * summary["uavs"]
+        out.append(f"{summary['deadline_misses']} deadline misses of {pairs} slot-UAV pairs "
+                   f"({100 * summary['deadline_misses'] / max(pairs, 1):.2f} %)")
+    if summary.get("skipped_answers"):
+        out.append(f"{summary['skipped_answers']} answers the twin went on without")
+    rejected = {name: sum(kinds.values()) for name, kinds in summary.get("rejected_inputs", {}).items()}
+    if any(rejected.values()):
+        out.append(f"rejected inputs: {_count(rejected)}")
+    if any(summary.get("bus_dropped", {}).values()):
+        out.append(f"bus drops: {_count(summary['bus_dropped'])}")
+    if any(summary.get("service_restarts", {}).values()):
+        out.append(f"restarts: {_count(summary['service_restarts'])}")
+    return out
+
+
+def final_line(summary: dict[str, Any], out: Path) -> str:
+    """`up`'s last console line: the run's figures, then what went wrong (if anything) and the checkpoint."""
+    line = (f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
+            f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
+            f"mean queue {summary['mean_queue_bits']:.4g} bits")
+    said = trouble(summary)
+    if said:
+        line += "; " + "; ".join(said)
+    if summary.get("checkpoint_bytes"):
+        line += f"; cloud.ckpt {summary['checkpoint_bytes'] / 1e6:.1f} MB"
+    return f"{line} -> {out}"
 
 
 def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
-    """Run the scenario as separate processes; returns the summary (also written to opts.out)."""
+    """Run the scenario as separate processes; returns the summary (also written to opts.out).
+
+    Checks its inputs first (`preflight`); SIGTERM stops it as Ctrl-C does, its children with it."""
+    preflight(opts)
+    with _sigterm_interrupts():
+        return _up(scn, opts)
+
+
+def _up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     opts = opts if opts.run_id else UpOptions(**{**opts.__dict__, "run_id": f"run-{uuid.uuid4().hex[:8]}"})
     out = opts.out
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -247,11 +361,12 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     # The secure profile's router first: a client session (this one) opens only once it is up.
     children: list[Child] = [_start(name, cmd, argv, out, env) for name, argv in first.items()]
     restarts: collections.Counter[str] = collections.Counter()
+    failures: dict[str, tuple[int, tuple[str, ...]]] = {}
     with _stopping_on_error(children), Bus(keys, mine, "launcher") as bus:
         mail = Mailbox(bus, {Topic.WORLD_SLOT: "slot", Topic.TELEMETRY: "slot",
                              Topic.DONE: None, Topic.URGENCY_MAP: None,
                              **{health_topic(s): None for s in users}}, k)
-        asm = RunAssembler(opts.run.slots, k)
+        asm = RunAssembler(opts.run.slots, k, scn.slot_s / opts.speed if opts.realtime else None)
         bar = tqdm(total=opts.run.slots, disable=not opts.run.progress, unit="slot", desc=f"up {opts.run.policy}")
 
         def on_message(topic: str, msg: Any) -> None:
@@ -270,7 +385,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             deadline = time.monotonic() + opts.timeout_s
             while not asm.complete(every_telemetry=not opts.realtime):
                 mail.pump(0.1)
-                _mind(children, restarts, cmd, out, env)
+                _mind(children, restarts, cmd, out, env, failures)
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s")
             # Let the services finish (the cloud saves its model) before stopping them; a restarted
@@ -290,6 +405,9 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     summary.update(asm.service_figures())  # agent restarts show as agent_rejoins (the twin counts them)
     if restarts:  # only `up` knows (a report from a recording has the rest)
         summary["service_restarts"] = dict(sorted(restarts.items()))
+    ckpt = out / "cloud.ckpt"
+    if ckpt.exists():
+        summary["checkpoint_bytes"] = checkpoint_bytes(ckpt)
     grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
     import numpy as np
 

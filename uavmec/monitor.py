@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -21,8 +22,13 @@ class _Alloc(NamedTuple):
 class RunAssembler:
     """Files WorldSlot, AgentTelemetry, UrgencyMap and RunDone into a RunLog of `slots` x `uavs`."""
 
-    def __init__(self, slots: int, uavs: int) -> None:
+    def __init__(self, slots: int, uavs: int, slot_period_s: float | None = None) -> None:
+        """slot_period_s: real time, live (the launcher): a UAV's telemetry of slot t heard more than a
+        slot period after the twin's clock of slot t, or never, is a deadline miss."""
         self.log = RunLog.empty(slots, uavs)
+        self.slot_period_s = slot_period_s
+        self.world_at = np.full(slots, np.nan)
+        self.late = 0
         self.uavs = uavs
         self.seen_world = np.zeros(slots, dtype=bool)
         self.seen_tel = np.zeros((slots, uavs), dtype=bool)
@@ -61,8 +67,17 @@ class RunAssembler:
             out["cloud_resumed_at_step"] = cloud.counters["resumed_at_step"]
             out["cloud_resumed_grad_steps"] = cloud.counters.get("resumed_grad_steps", 0)
         out["fallback_slots"] = self.fallbacks  # served by the agents' safe rule: no allocation in time
+        if twin is not None:
+            out["skipped_answers"] = twin.counters.get("skipped_answers", 0)  # the twin went on without them
+        if self.slot_period_s is not None:
+            out["deadline_misses"] = self.deadline_misses()
         out["bus_dropped"] = {name: h.counters.get(BUS_DROPPED, 0) for name, h in sorted(self.health.items())}
         return out
+
+    def deadline_misses(self) -> int:
+        """Real time: slot-UAV pairs whose telemetry came a slot period late, or never (slots the twin ran)."""
+        slots = self.done.slots if self.done is not None else self.last_slot + 1
+        return self.late + int((~self.seen_tel[:slots]).sum())
 
     def rejected_inputs(self) -> dict[str, dict[str, int]]:
         """What each service refused (malformed, out of range, spoofed...), from its last Health report."""
@@ -77,6 +92,7 @@ class RunAssembler:
         self.log.uav_y_m[t] = m.uav_y_m
         self.log.gain[t] = m.gain
         self.seen_world[t] = True
+        self.world_at[t] = time.monotonic()
         self.last_slot = max(self.last_slot, t)
 
     def on_telemetry(self, m: AgentTelemetry) -> None:
@@ -92,6 +108,9 @@ class RunAssembler:
         self.processed[k] += m.processed_bits
         self.offloaded[k] += m.offloaded_bits
         self.fallbacks += m.alloc_source == "fallback"
+        if self.slot_period_s is not None and not self.seen_tel[t, k]:
+            # (the clock of slot t not heard yet: NaN, on time)
+            self.late += bool(time.monotonic() - self.world_at[t] > self.slot_period_s)
         self.seen_tel[t, k] = True
 
     def on_done(self, m: RunDone) -> None:

@@ -143,6 +143,25 @@ def summarize(log: RunLog, books: Books, meta: dict[str, Any], wall_s: float) ->
     return out
 
 
+def strict(value: Any) -> Any:
+    """`value` with every non-finite float (NaN, inf) as None, so it is strict JSON (RFC 8259: jq,
+    JavaScript and most parsers refuse a bare NaN); numpy scalars become Python numbers."""
+    if isinstance(value, dict):
+        return {str(k): strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def json_text(value: Any, **kw: Any) -> str:
+    """The one way run files (summary.json) are written: `strict`, then json.dumps(allow_nan=False)."""
+    return json.dumps(strict(value), allow_nan=False, **kw)
+
+
 WALL_CLOCK_KEYS = ("wall_s", "slots_per_s")
 """summary.json keys that differ between otherwise identical runs."""
 
@@ -165,7 +184,7 @@ def write_outputs(out_dir: Path, log: RunLog, summary: dict[str, Any], urgency_m
                   area_m: tuple[float, float], *, pictures: bool = True) -> None:
     """summary.json, timeseries.csv, urgency_map.npz and (optionally) the PNG pictures."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+    (out_dir / "summary.json").write_text(json_text(summary, indent=2, sort_keys=True) + "\n")
     write_timeseries(log, out_dir / "timeseries.csv")
     np.savez_compressed(out_dir / "urgency_map.npz", phi=urgency_map, area_m=np.array(area_m))
     if pictures:

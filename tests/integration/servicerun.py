@@ -8,7 +8,8 @@ import time
 from collections.abc import Iterable
 from pathlib import Path
 
-from uavmec.launcher import Child, _die_with_parent, stop_children, uavmec_command
+from runtime.lifeline import PARENT_ENV
+from uavmec.launcher import Child, stop_children, uavmec_command
 
 
 class Services:
@@ -22,9 +23,9 @@ class Services:
     def start(self, name: str, argv: list[str]) -> Child:
         """argv without the leading `uavmec`."""
         f = open(self.log_dir / f"{name}.log", "wb")  # closed by stop_children
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())}  # ends with the tests
         proc = subprocess.Popen([*uavmec_command(), *argv], stdout=f, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+                                start_new_session=True)
         child = Child(name, argv, proc, f)
         self.children[name] = child
         return child

@@ -1,0 +1,159 @@
+"""What `uavmec up` checks before it starts anything, and what it reads from a failed service's log.
+
+Every input that names something outside the process (a model file, a key file, a Zenoh endpoint, a
+MAVLink URL) is checked up front; each problem is one line saying what to fix, and all of them are
+reported together (`PreflightError`), before a single process starts.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+from collections.abc import Iterable
+from pathlib import Path
+
+from protocol.mavlink.addresses import split_udp_spec
+
+ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "vsock", "serial")
+"""locator protocols zenoh knows (`PROTO/ADDRESS`)."""
+PROBE_S = 2.0
+"""how long a TCP probe of a --connect endpoint may take."""
+
+
+class PreflightError(ValueError):
+    """One line per problem found before starting (`str()` joins them, each line as the CLI's
+    `uavmec: error:` line would start)."""
+
+    def __init__(self, problems: list[str]) -> None:
+        super().__init__("\nuavmec: error: ".join(problems))
+        self.problems = problems
+
+
+def check_file(what: str, path: Path | None) -> list[str]:
+    """A file an option names exists and can be read."""
+    if path is None:
+        return []
+    if not path.exists():
+        return [f"{what} {path}: no such file"]
+    if not path.is_file():
+        return [f"{what} {path}: not a file"]
+    try:
+        with open(path, "rb") as fh:
+            fh.read(1)
+    except OSError as err:
+        return [f"{what} {path}: cannot be read ({err.strerror})"]
+    return []
+
+
+def check_key_file(path: Path | None) -> list[str]:
+    """A MAVLink signing key file: readable, 32 raw bytes or 64 hex characters."""
+    problems = check_file("--mavlink-key", path)
+    if problems or path is None:
+        return problems
+    from protocol.mavlink.signing import load_key
+
+    try:
+        load_key(path)
+    except ValueError as err:
+        return [f"--mavlink-key {path}: {err} (make one with `python -m protocol.mavlink genkey FILE`)"]
+    return []
+
+
+def check_output_dir(what: str, path: Path | None) -> list[str]:
+    """A file to be written: its folder exists (or can be made) and is writable."""
+    if path is None:
+        return []
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        return [f"{what} {path}: {folder} is not a folder"]
+    import os
+
+    if not os.access(folder, os.W_OK):
+        return [f"{what} {path}: {folder} is not writable"]
+    return []
+
+
+def check_udp_url(option: str, url: str | None) -> list[str]:
+    """A MAVLink UDP connection string ([udpin:|udpout:|udp:]HOST:PORT)."""
+    if url is None:
+        return []
+    try:
+        split_udp_spec(url)
+    except ValueError as err:
+        return [f"{option} {url}: {err}"]
+    return []
+
+
+_LOCATOR = re.compile(r"^(?P<proto>[a-z0-9-]+)/(?P<addr>[^#?]+)(?:[#?].*)?$")
+
+
+def check_locator(locator: str, *, probe: bool = True) -> list[str]:
+    """A Zenoh locator (`PROTO/ADDRESS`); a tcp/tls one that nothing listens on is reported too."""
+    found = _LOCATOR.match(locator)
+    if found is None or found["proto"] not in ZENOH_PROTOCOLS:
+        return [f"--connect {locator}: not a Zenoh locator (expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447)"]
+    if found["proto"] not in ("tcp", "tls"):
+        return []
+    host, sep, port = found["addr"].rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        return [f"--connect {locator}: expected {found['proto']}/HOST:PORT with a port in 1..65535"]
+    if not probe:
+        return []
+    try:
+        with socket.create_connection((host, int(port)), timeout=PROBE_S):
+            pass
+    except OSError as err:
+        why = err.strerror or type(err).__name__
+        return [f"--connect {locator}: nothing answers there ({why}); start the router first "
+                f"(`uavmec router --listen {locator}`) or fix the locator"]
+    return []
+
+
+def check_locators(locators: Iterable[str]) -> list[str]:
+    return [p for loc in locators for p in check_locator(loc)]
+
+
+def check_up(*, load_model: Path | None, save_model: Path | None, mavlink_key: Path | None, gcs: str | None,
+             record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float) -> None:
+    """What `uavmec up` checks before it starts anything: files (model, key, outputs), MAVLink URLs,
+    endpoints; PreflightError with one line per problem."""
+    problems = [*check_file("--load-model", load_model), *check_output_dir("--save-model", save_model),
+                *check_key_file(mavlink_key), *check_udp_url("--gcs", gcs),
+                *check_output_dir("--record", record), *check_output_dir("--out", out / "summary.json")]
+    if connect_timeout_s <= 0:
+        problems.append(f"--connect-timeout {connect_timeout_s:g}: must be > 0")
+    if not problems:  # probe the endpoints last: a probe takes time when nothing answers
+        problems += check_locators(connect)
+    if problems:
+        raise PreflightError(problems)
+
+
+# -- a failed service's own words ------------------------------------------------------------------
+def error_lines(log_path: Path, most: int = 3, since: int = 0) -> list[str]:
+    """The last error line(s) of a service's log from byte `since` on (its last run's part): its
+    `uavmec: error:` line, else the exception that ended it (a traceback's last line), else ERROR log
+    lines; [] when the log says nothing of it."""
+    try:
+        with open(log_path, "rb") as fh:
+            fh.seek(0, 2)
+            size = fh.tell()
+            fh.seek(max(since, size - 64_000))
+            text = fh.read().decode("utf-8", "replace")
+    except OSError:
+        return []
+    lines = [ln.rstrip() for ln in text.splitlines() if ln.strip()]
+    mine = [ln for ln in lines if ln.startswith("uavmec: error:")]
+    if mine:
+        return [_short(ln) for ln in mine[-most:]]
+    if any(ln.startswith("Traceback") for ln in lines):
+        last = next((ln for ln in reversed(lines) if not ln.startswith((" ", "\t"))), "")
+        return [_short(last)] if last else []
+    errors = [ln for ln in lines if " ERROR " in ln or " CRITICAL " in ln]
+    return [_short(ln) for ln in errors[-most:]]
+
+
+def _short(line: str, width: int = 400) -> str:
+    return line if len(line) <= width else line[: width - 3] + "..."
