@@ -86,6 +86,9 @@ class BringUpOptions:
     """no HEARTBEAT this long while flying: the link dropped."""
     takeoff_tolerance: float = 0.95
     """takeoff done at this fraction of the altitude."""
+    speed_factor: float = 1.0
+    """the speed limit set (MAV_CMD_DO_CHANGE_SPEED) as a multiple of the path speed: above 1 leaves the
+    autopilot room to catch up with its trajectory after a turn (the trajectory itself moves at the path speed)."""
 
 
 @dataclass
@@ -390,7 +393,7 @@ class AutopilotBringUp:
     def _poll_speed(self, now: float) -> list[pm.MAVLinkMessage]:
         out: list[pm.MAVLinkMessage] = []
         if self._due("speed", now):
-            out.append(ap.change_speed_command(self.sysid, self.speed_m_s))
+            out.append(ap.change_speed_command(self.sysid, self.speed_m_s * self.opt.speed_factor))
         if now - self.t_phase > 5 * self.opt.retry_s:  # no answer: fly at the autopilot's own speed
             self._say(f"vehicle {self.sysid}: no answer to the speed change; flying at its own speed")
             self._fly(now)
@@ -399,7 +402,9 @@ class AutopilotBringUp:
     def _fly(self, now: float) -> None:
         self._enter(Phase.FLYING, now)
         self.t_flying = now
-        self._say(f"vehicle {self.sysid}: flying guided" + (f" at {self.speed_m_s:.2f} m/s" if self.speed_set else ""))
+        self._say(f"vehicle {self.sysid}: flying guided" + (f" at {self.speed_m_s:.2f} m/s, limit "
+                                                            f"{self.speed_m_s * self.opt.speed_factor:.2f} m/s"
+                                                            if self.speed_set else ""))
 
     def _poll_landing(self, now: float) -> list[pm.MAVLinkMessage]:
         out: list[pm.MAVLinkMessage] = []

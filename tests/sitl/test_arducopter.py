@@ -88,7 +88,8 @@ def test_one_vehicle_armed_and_flown_through_20_path_steps(tmp_path: Path) -> No
     t_up = time.monotonic()
     with vehicle, FlightControllerLink(vehicle.sysid, vehicle.agent_address, speed_m_s=speed) as link:
         sup = AutopilotSupervisor(link, origin, lambda: float(altitude_at(terrain, start[None])[0]),
-                                  BringUpOptions(arm_timeout_s=240.0 / min(speedup, 4.0) + 30.0),
+                                  BringUpOptions(arm_timeout_s=240.0 / min(speedup, 4.0) + 30.0,
+                                                 speed_factor=float(os.environ.get("UAVMEC_SITL_SPEED_FACTOR", "1"))),
                                   on_line=lambda ln: lines.append(f"{time.monotonic() - t_up:6.1f} s  {ln}")).attach()
         link.start(0.01)
         flying = sup.wait_flying()
