@@ -32,6 +32,7 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
+from cloud.ckpt_log import CheckpointLog, LogError, is_log, restore_frames
 from cloud.network import QNetwork, weights_payload
 from cloud.replay import ReplayMemory
 from core.config import Learning
@@ -194,9 +195,11 @@ class Learner:
         """
         write_checkpoint(self.snapshot(include_replay=include_replay, extra=extra), path)
 
-    def snapshot(self, *, include_replay: bool = False, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    def snapshot(self, *, include_replay: bool = False, extra: dict[str, Any] | None = None,
+                 frames: bool = True) -> dict[str, Any]:
         """The checkpoint's contents as copies, so another thread may write them while this learner
-        trains on (`write_checkpoint`)."""
+        trains on (`write_checkpoint`). frames=False: the replay without its frames (5 MB at E = 100,000, not the
+        whole memory: the incremental crash checkpoint, cloud.ckpt_log, appends the new frames itself)."""
         return {
             "format": CHECKPOINT_FORMAT,
             "config": json.dumps(dataclasses.asdict(self.cfg), sort_keys=True),
@@ -207,7 +210,7 @@ class Learner:
             "rng_state": json.dumps(self.rng.bit_generator.state),
             "action_counts": torch.from_numpy(self.memory.action_counts.copy()),
             "replay_size": len(self.memory),
-            "memory": self.memory.state_dict() if include_replay else None,
+            "memory": self.memory.state_dict(frames=frames) if include_replay else None,
             "extra": json.dumps(extra or {}),
         }
 
@@ -221,10 +224,27 @@ class Learner:
         p = Path(path)
         if not p.is_file():
             raise CheckpointError(f"learner checkpoint {p} does not exist")
+        if is_log(p):
+            return self.load_log(CheckpointLog(p))
         try:
             state = torch.load(p, map_location="cpu", weights_only=True)
         except Exception as err:
             raise CheckpointError(f"learner checkpoint {p} is unreadable or corrupt: {err}") from err
+        return self._restore(state, p)
+
+    def load_log(self, ckpt: CheckpointLog) -> dict[str, Any]:
+        """Restore the last checkpoint of an incremental checkpoint log (cloud.ckpt_log), frames included;
+        `ckpt` is then ready to append the next one. CheckpointError if a record it needs is damaged."""
+        try:
+            state, runs = ckpt.read()
+        except (LogError, OSError) as err:
+            raise CheckpointError(f"learner checkpoint {ckpt.path}: {err}") from err
+        extra = self._restore(state, ckpt.path)
+        if state["memory"] is not None:
+            restore_frames(self.memory, runs, int(state["keep_from"]))
+        return extra
+
+    def _restore(self, state: Any, p: Path) -> dict[str, Any]:
         if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
             raise CheckpointError(f"{p} is not a {CHECKPOINT_FORMAT} checkpoint")
         try:

@@ -225,14 +225,17 @@ class ReplayMemory:
         )
 
     # -- checkpoint ----------------------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to rebuild this memory, as tensors and ints (torch weights_only safe)."""
+    def state_dict(self, *, frames: bool = True) -> dict[str, Any]:
+        """Everything needed to rebuild this memory, as tensors and ints (torch weights_only safe).
+
+        frames=False: all but the frames (5 MB at E = 100,000; the incremental checkpoint, cloud.ckpt_log, appends
+        the frames stored since the last one and `load_state_dict` leaves the frame ring as it is)."""
         touched = min(self.next_frame_id, self.frame_capacity)
         return {
             "format": REPLAY_FORMAT,
             "capacity": self.capacity, "frame_capacity": self.frame_capacity,
             "obs_shape": list(self.obs_shape), "n_actions": self.n_actions,
-            "frames": torch.from_numpy(self.frames[:touched].copy()),
+            "frames": torch.from_numpy(self.frames[:touched].copy()) if frames else None,
             "frame_ids": torch.from_numpy(self.frame_ids.copy()),
             "frame_refs": torch.from_numpy(self.frame_refs.copy()),
             "next_frame_id": self.next_frame_id,
@@ -252,8 +255,9 @@ class ReplayMemory:
         mine = (self.capacity, self.frame_capacity, self.obs_shape, self.n_actions)
         if geometry != mine:
             raise ValueError(f"replay geometry {geometry} does not match this memory's {mine}")
-        frames = state["frames"].numpy()
-        self.frames[: frames.shape[0]] = frames
+        if state["frames"] is not None:  # else the caller puts them back (cloud.ckpt_log.restore_frames)
+            frames = state["frames"].numpy()
+            self.frames[: frames.shape[0]] = frames
         self.frame_ids[:] = state["frame_ids"].numpy()
         self.frame_refs[:] = state["frame_refs"].numpy()
         self.next_frame_id = int(state["next_frame_id"])

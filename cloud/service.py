@@ -6,13 +6,16 @@ path step (DQN): every live agent's experience of the previous step, pushed in U
 gradient step, the new weights, and PolicyReady (which weights act at this step).
 
 Crash and restart (`--checkpoint FILE`): every `--checkpoint-every` path steps the learner's whole
-state (networks, Adam, counters, sampling rng, the replay memory) goes to FILE, written by a
-background thread. A cloud that starts while the twin's clock already runs (its `clock` token is
-there) joins the run at the next path step, resuming from FILE if it holds this run's learner (else
-learning starts over). The experiences of the steps since that checkpoint are lost; nothing else
-is. Meanwhile the agents fly on their last weights and serve their queues by the safe rule
-(agents.service). Weights are versioned by the path step at which they were published, so the
-versions a resumed cloud publishes are newer than any the agents hold.
+state (networks, Adam, counters, sampling rng, the replay memory) goes to FILE, an append-only log
+(cloud.ckpt_log) written by a background thread: each checkpoint appends only the replay frames
+stored since the previous one and a small state record, so the slot loop waits only for copies of
+the networks, Adam and the sample ring (~32 MB at R = 84: tens of ms), never for the whole replay. A
+cloud that starts while the twin's clock already runs (its `clock` token is there) joins the run at
+the next path step, resuming from FILE if it holds this run's learner (else learning starts over).
+The experiences of the steps since that checkpoint are lost; nothing else is. Meanwhile the agents
+fly on their last weights and serve their queues by the safe rule (agents.service). Weights are
+versioned by the path step at which they were published, so the versions a resumed cloud publishes
+are newer than any the agents hold.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from cloud.learner import CheckpointError, Learner, write_checkpoint
+from cloud.ckpt_log import CheckpointLog, LogError
+from cloud.learner import CheckpointError, Learner
 from cloud.learning import FrameChain, Transition, make_learner
 from cloud.network import weights_payload
 from core.allocate import allocate_live, allocator_for
@@ -87,7 +91,9 @@ class Cloud:
         self.trainer: threading.Thread | None = None
         self.writer: threading.Thread | None = None
         self.next_learn_step = 1
-        self.counters = {"resumed_at_step": 0, "resumed_grad_steps": 0, "checkpoints": 0}
+        self.counters = {"resumed_at_step": 0, "resumed_grad_steps": 0, "checkpoints": 0,
+                         "checkpoint_bytes": 0, "checkpoint_stall_us_max": 0}
+        self.ckpt_log = CheckpointLog(cloud_opts.checkpoint) if cloud_opts.checkpoint is not None else None
         self.mail.on_message = self._on_message
         self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
                        "alloc_s": 0.0}
@@ -230,18 +236,25 @@ class Cloud:
             log.warning("cloud: checkpoint of step %d skipped, the previous one is still being written", step)
             return
         extra = {"run_id": self.meta.run_id, "step": step, "losses": len(self.losses)}
-        state = self.learner.snapshot(include_replay=True, extra=extra)
+        t0 = time.perf_counter()  # what the slot loop waits for: copies of the small state only
+        state = self.learner.snapshot(include_replay=True, extra=extra, frames=False)
+        assert self.ckpt_log is not None
+        ckpt, snap = self.ckpt_log, self.ckpt_log.snapshot(state, self.learner.memory)
+        stall_us = round((time.perf_counter() - t0) * 1e6)
+        self.counters["checkpoint_stall_us_max"] = max(self.counters["checkpoint_stall_us_max"], stall_us)
 
         def write() -> None:
             t = time.monotonic()
             try:
-                write_checkpoint(state, path)
-            except OSError as err:
+                added = ckpt.write(snap)
+            except (OSError, LogError) as err:
                 log.error("cloud: checkpoint %s not written: %s", path, err)
                 return
             self.counters["checkpoints"] += 1
-            log.info("cloud: checkpoint of step %d (%d grad steps, %d samples) in %.2f s", step,
-                     state["grad_steps"], state["replay_size"], time.monotonic() - t)
+            self.counters["checkpoint_bytes"] = ckpt.end
+            log.info("cloud: checkpoint of step %d (%d grad steps, %d samples) in %.2f s: %.1f MB appended, "
+                     "%s %.1f MB; the slot loop waited %.1f ms", step, state["grad_steps"], state["replay_size"],
+                     time.monotonic() - t, added / 1e6, path.name, ckpt.end / 1e6, stall_us / 1e3)
 
         self.writer = threading.Thread(target=write, name=f"checkpoint-{step}", daemon=True)
         self.writer.start()
@@ -257,7 +270,8 @@ class Cloud:
                         self.meta.run_id)
             return
         try:
-            extra = self.learner.load(path)
+            assert self.ckpt_log is not None
+            extra = self.learner.load_log(self.ckpt_log)
         except CheckpointError as err:
             raise ServiceError(f"cannot resume: {err}") from err
         if extra.get("run_id") != self.meta.run_id:

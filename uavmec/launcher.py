@@ -281,12 +281,8 @@ def preflight(opts: UpOptions) -> None:
 
 
 def checkpoint_bytes(path: Path) -> int:
-    """The size on disk of the cloud's crash checkpoint (the file and its replay folder, if any)."""
-    total = path.stat().st_size if path.is_file() else 0
-    folder = path.with_name(path.name + ".replay")
-    if folder.is_dir():
-        total += sum(f.stat().st_size for f in folder.iterdir() if f.is_file())
-    return total
+    """The size on disk of the cloud's crash checkpoint (an append-only log, cloud.ckpt_log)."""
+    return path.stat().st_size if path.is_file() else 0
 
 
 def _count(by: dict[str, Any]) -> str:
