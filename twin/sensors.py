@@ -165,7 +165,7 @@ class Candidates(NamedTuple):
     """The (sensor, UAV) pairs that may be in coverage while each UAV flies a straight segment (a gliding
     path step): found once per step, then tested every slot (`cover_among`). A pair within reach from both
     ends of its segment is inside all along it (distance to a point is convex along a segment); only the
-    others are tested slot by slot."""
+    others are tested slot by slot, and only sensors with pairs of two UAVs can be contested."""
 
     point: IntArray
     """sensor of each pair, ascending (pairs of one sensor adjacent)."""
@@ -173,67 +173,103 @@ class Candidates(NamedTuple):
     always: NDArray[np.bool_]
     """the pair is inside at every position of the segment (with a margin far above rounding)."""
     test: IntArray
-    """the pairs to test each slot (the rest are never inside)."""
+    """the pairs tested each slot (neither always inside nor out of reach of the segment)."""
+    test_uav: IntArray
     x_m: FloatArray
     """sensor x of each pair to test."""
     y_m: FloatArray
+    multi: IntArray
+    """the pairs of sensors that two or more UAVs may reach (ascending)."""
+    multi_first: IntArray
+    """start of each sensor's run within `multi`."""
+    multi_group: IntArray
+    """run of each entry of `multi`."""
 
 
-def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m: float) -> Candidates:
-    """Pairs for UAV k flying the segment start[k] -> end[k] (K, 2) with coverage radius `radius_m`."""
+def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m: float,
+               active: NDArray[np.bool_] | None = None) -> Candidates:
+    """Pairs for UAV k flying the segment start[k] -> end[k] (K, 2) with coverage radius `radius_m` (UAVs
+    outside `active` have none)."""
     lo, hi = np.minimum(start, end), np.maximum(start, end)
     pad = radius_m + 1e-6
-    hits = field.spatial.query(lo[:, 0] - pad, hi[:, 0] + pad, lo[:, 1] - pad, hi[:, 1] + pad)
-    order = np.argsort(hits.point, kind="stable")
-    point, uav = hits.point[order], hits.rect[order]
+    hits = field.spatial.query(lo[:, 0] - pad, hi[:, 0] + pad, lo[:, 1] - pad, hi[:, 1] + pad, filter_y=False)
+    point, uav = hits.point, hits.rect
+    if active is not None:
+        keep = np.asarray(active, dtype=bool)[uav]
+        point, uav = point[keep], uav[keep]
+    order = np.argsort(point, kind="stable")
+    point, uav = point[order], uav[order]
     x, y = field.x_m[point], field.y_m[point]
     ax, ay = start[uav, 0], start[uav, 1]
     dx, dy = end[uav, 0] - ax, end[uav, 1] - ay
-    d_start = (x - ax) ** 2 + (y - ay) ** 2
-    d_end = (x - ax - dx) ** 2 + (y - ay - dy) ** 2
+    ex, ey = x - ax, y - ay
+    r2, margin = radius_m * radius_m, 1e-6 * radius_m * radius_m
+    always = (ex * ex + ey * ey <= r2 - margin) & ((ex - dx) ** 2 + (ey - dy) ** 2 <= r2 - margin)
     seg2 = dx * dx + dy * dy
-    u = np.clip(np.divide((x - ax) * dx + (y - ay) * dy, seg2, out=np.zeros_like(seg2), where=seg2 > 0), 0.0, 1.0)
-    d_near = (x - ax - u * dx) ** 2 + (y - ay - u * dy) ** 2
-    r2, eps = radius_m * radius_m, 1e-6 * radius_m * radius_m
-    always = np.maximum(d_start, d_end) <= r2 - eps
-    test = np.flatnonzero(~always & (d_near <= r2 + eps))
-    return Candidates(point, uav, always, test, x[test], y[test])
+    t = np.clip(np.divide(ex * dx + ey * dy, seg2, out=np.zeros_like(seg2), where=seg2 > 0), 0.0, 1.0)
+    reach = (ex - t * dx) ** 2 + (ey - t * dy) ** 2 <= r2 + margin  # within r of the segment somewhere
+    test = np.flatnonzero(~always & reach)
+    rp = np.flatnonzero(reach)
+    same = point[rp[1:]] == point[rp[:-1]]
+    twice = np.zeros(rp.size, dtype=bool)
+    twice[:-1] |= same
+    twice[1:] |= same
+    multi = rp[twice]
+    new = np.ones(multi.size, dtype=bool)
+    if multi.size:
+        new[1:] = point[multi[1:]] != point[multi[:-1]]
+    return Candidates(point, uav, always, test, uav[test], x[test], y[test], multi, np.flatnonzero(new),
+                      np.cumsum(new) - 1)
 
 
 def cover_among(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius_m: float,
-                rng: np.random.Generator, active: NDArray[np.bool_] | None = None) -> Coverage:
-    """`cover` for UAVs on the segments `cand` was made for: the same coverage (and the same use of the
-    stream), testing only the candidate pairs."""
+                rng: np.random.Generator) -> Coverage:
+    """`cover` for UAVs on the segments `cand` was made for (and its `active` UAVs): the same coverage, and
+    the same use of the stream, testing only the candidate pairs."""
+    return cover_pairs(field, cand, uav_xy, radius_m, rng)[0]
+
+
+def cover_pairs(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius_m: float,
+                rng: np.random.Generator) -> tuple[Coverage, NDArray[np.bool_]]:
+    """`cover_among`, and which candidate pairs hold (the sensor uploads to the pair's UAV)."""
     xy = np.asarray(uav_xy, dtype=np.float64)
     priority = rng.permutation(xy.shape[0])
-    u = cand.uav[cand.test]
+    u = cand.test_uav
     inside = cand.always.copy()
     inside[cand.test] = (cand.x_m - xy[u, 0]) ** 2 + (cand.y_m - xy[u, 1]) ** 2 <= radius_m * radius_m
-    if active is not None:
-        inside &= np.asarray(active, dtype=bool)[cand.uav]
+    if cand.multi.size:  # a sensor inside two discs goes to the nearer UAV
+        im = inside[cand.multi]
+        hot = (np.add.reduceat(im.view(np.int8), cand.multi_first) >= 2)[cand.multi_group] & im
+        if hot.any():
+            h, g = cand.multi[hot], cand.multi_group[hot]  # the pairs of contested sensors, by sensor
+            p, k = cand.point[h], cand.uav[h]
+            d2 = (field.x_m[p] - xy[k, 0]) ** 2 + (field.y_m[p] - xy[k, 1]) ** 2
+            new = np.ones(g.size, dtype=bool)
+            new[1:] = g[1:] != g[:-1]
+            first, group = np.flatnonzero(new), np.cumsum(new) - 1
+            nearest = d2 == np.minimum.reduceat(d2, first)[group]
+            # Exact ties (UAVs at equal distance): the highest random priority of this call wins.
+            rank = np.where(nearest, priority[k], -1)
+            inside[h] = rank == np.maximum.reduceat(rank, first)[group]
     sel = np.flatnonzero(inside)
-    point, uav = cand.point[sel], cand.uav[sel]
-    shared = np.flatnonzero(point[1:] == point[:-1])  # pairs sorted by sensor: a sensor two UAVs cover
-    if shared.size:
-        pair = np.zeros(point.size, dtype=bool)
-        pair[shared] = True
-        pair[shared + 1] = True
-        both = np.flatnonzero(pair)  # the pairs of sensors covered more than once
-        p, k = point[both], uav[both]
-        d2 = (field.x_m[p] - xy[k, 0]) ** 2 + (field.y_m[p] - xy[k, 1]) ** 2
-        new = np.r_[True, p[1:] != p[:-1]]
-        first, group = np.flatnonzero(new), np.cumsum(new) - 1
-        nearest = d2 == np.minimum.reduceat(d2, first)[group]
-        # Exact ties (UAVs at equal distance): the highest random priority of this call wins.
-        rank = np.where(nearest, priority[k], -1)
-        lose = rank != np.maximum.reduceat(rank, first)[group]
-        keep = np.ones(point.size, dtype=bool)
-        keep[both[lose]] = False
-        point, uav = point[keep], uav[keep]
+    point = cand.point[sel]
     free = np.ones(field.x_m.size, dtype=bool)
     free[point] = False
-    return Coverage(point, uav, np.flatnonzero(free))
+    return Coverage(point, cand.uav[sel], np.flatnonzero(free)), inside
 
+
+def changed_sensors(cand: Candidates, before: NDArray[np.bool_], after: NDArray[np.bool_]
+                    ) -> tuple[IntArray, IntArray]:
+    """(leaving, entering): the sensors that coverage by the pairs `before` and `after` (`cover_pairs` of two
+    slots of one step) drops and takes in, ascending; a sensor handed from one UAV to another is neither."""
+    on = cand.point[after & ~before]  # ascending, each sensor once (a sensor holds by one pair at most)
+    off = cand.point[before & ~after]
+    mark = np.zeros(cand.point[-1] + 1 if cand.point.size else 0, dtype=bool)
+    mark[on] = True
+    leaving = off[~mark[off]]
+    mark[on] = False
+    mark[off] = True
+    return leaving, on[~mark[on]]
 
 def draw_arrivals(rate_bits: FloatArray, cap_bits: int, rng: np.random.Generator) -> IntArray:
     """A_l(t) = min(Poisson(lam_l), A_max), int64, one slot for each given rate."""
@@ -273,24 +309,40 @@ def catch_up(field: SensorField, state: SensorState, idx: IntArray, now: int, ca
 
 
 def recover(field: SensorField, state: SensorState, old: Coverage, new: Coverage, now: int, cap_bits: int,
-            rng: np.random.Generator) -> tuple[SensorState, int]:
+            rng: np.random.Generator, changes: tuple[IntArray, IntArray] | None = None) -> tuple[SensorState, int]:
     """`leave_coverage(old)` then `catch_up(new.sensor)`, touching only the sensors whose status changes (the
     same draws in the same order; sensors covered throughout keep their `drawn_until`, which nothing reads
-    while they are covered). For coverage recomputed every slot (gliding UAVs); returns (state, bits)."""
-    mark = np.zeros(field.x_m.size, dtype=np.int8)
-    mark[old.sensor] = 1
-    mark[new.sensor] += 2
-    leaving = old.sensor[mark[old.sensor] == 1]
-    entering = new.sensor[mark[new.sensor] == 2]
+    while they are covered). For coverage recomputed every slot (gliding UAVs); `changes`: the (leaving,
+    entering) sensors when known (`changed_sensors`). Returns (state, bits)."""
+    if changes is None:
+        mark = np.zeros(field.x_m.size, dtype=np.int8)
+        mark[old.sensor] = 1
+        mark[new.sensor] += 2
+        changes = old.sensor[mark[old.sensor] == 1], new.sensor[mark[new.sensor] == 2]
+    leaving, entering = changes
+    n = now - state.drawn_until[entering]
+    todo, n = entering[n > 0], n[n > 0]
     until = state.drawn_until.copy()
     until[leaving] = now
-    state = state._replace(drawn_until=until)
-    if state.rates is not None:
+    until[todo] = now
+    rates = state.rates
+    if rates is not None:  # regional rates (the cap never binds, config.Scenario checks it)
         assert field.region is not None
-        drawn = state.rates.drawn_cum.copy()
-        drawn[leaving] = state.rates.cum[field.region[leaving]]
-        state = state._replace(rates=state.rates._replace(drawn_cum=drawn))
-    return catch_up(field, state, entering, now, cap_bits, rng)
+        drawn = rates.drawn_cum.copy()
+        drawn[leaving] = rates.cum[field.region[leaving]]
+        bits = rng.poisson(rates.cum[field.region[todo]] - drawn[todo]).astype(np.int64)
+        drawn[todo] = rates.cum[field.region[todo]]
+        rates = rates._replace(drawn_cum=drawn)
+    elif field.cap_inert:
+        bits = np.minimum(rng.poisson(field.rate_bits[todo] * n), cap_bits * n).astype(np.int64)
+    else:
+        draws = draw_arrivals(np.repeat(field.rate_bits[todo], n), cap_bits, rng)
+        bits = np.add.reduceat(draws, np.cumsum(n) - n) if todo.size else np.zeros(0, dtype=np.int64)
+    b = state.buffer_bits
+    if todo.size:
+        b = b.copy()
+        b[todo] += bits
+    return state._replace(buffer_bits=b, drawn_until=until, rates=rates), int(bits.sum())
 
 
 def leave_coverage(field: SensorField, state: SensorState, coverage: Coverage, now: int) -> SensorState:

@@ -43,6 +43,8 @@ class Glide(NamedTuple):
     """UAVs that collect during the step (None: all)."""
     candidates: sn.Candidates | None = None
     """the sensors the step's flight may cover (found at its first slot)."""
+    holds: NDArray[np.bool_] | None = None
+    """which candidate pairs hold after the slot last run (`sn.cover_pairs`)."""
 
 
 class WorldState(NamedTuple):
@@ -99,17 +101,12 @@ def move_uavs(static: WorldStatic, state: WorldState, uav_xy: FloatArray, stream
 
 
 def _place(static: WorldStatic, state: WorldState, xy: FloatArray, streams: WorldStreams,
-           active: NDArray[np.bool_] | None, among: sn.Candidates | None = None) -> WorldState:
-    """The UAVs at `xy` from now on: coverage there (tested among `among` when given: the same result),
-    pending arrivals of the sensors it takes in."""
-    radius, cap = static.scenario.fleet.coverage_radius_m, static.scenario.sensors.arrival_cap_bits
-    if among is None:
-        sensors = sn.leave_coverage(static.field, state.sensors, state.coverage, state.slot)
-        cov = sn.cover(static.field, xy, radius, streams.ties, active)
-        sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot, cap, streams.arrivals)
-    else:
-        cov = sn.cover_among(static.field, among, xy, radius, streams.ties, active)
-        sensors, bits = sn.recover(static.field, state.sensors, state.coverage, cov, state.slot, cap, streams.arrivals)
+           active: NDArray[np.bool_] | None) -> WorldState:
+    """The UAVs at `xy` from now on: coverage there, pending arrivals of the sensors it takes in."""
+    sensors = sn.leave_coverage(static.field, state.sensors, state.coverage, state.slot)
+    cov = sn.cover(static.field, xy, static.scenario.fleet.coverage_radius_m, streams.ties, active)
+    sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot,
+                                static.scenario.sensors.arrival_cap_bits, streams.arrivals)
     return state._replace(uav_xy=xy, coverage=cov, sensors=sensors, generated_bits=state.generated_bits + bits)
 
 
@@ -157,11 +154,17 @@ def _glide_one_slot(static: WorldStatic, state: WorldState, streams: WorldStream
     fleet = static.scenario.fleet
     xy = glide_position(g.start, g.target, g.flown + 1, fleet.step_m / fleet.slots_per_step)
     if g.candidates is None:  # the step's first slot: the sensors its whole flight may reach
-        g = g._replace(candidates=sn.candidates(static.field, g.start, g.target, fleet.coverage_radius_m))
+        g = g._replace(candidates=sn.candidates(static.field, g.start, g.target, fleet.coverage_radius_m, g.active))
     elif np.array_equal(xy, state.uav_xy):
         return state._replace(glide=g._replace(flown=g.flown + 1))  # every UAV there already: coverage unchanged
-    state = state._replace(glide=g._replace(flown=g.flown + 1))
-    return _place(static, state, xy, streams, g.active, g.candidates)
+    cand = g.candidates
+    assert cand is not None
+    cov, holds = sn.cover_pairs(static.field, cand, xy, fleet.coverage_radius_m, streams.ties)
+    changes = None if g.holds is None else sn.changed_sensors(cand, g.holds, holds)
+    sensors, bits = sn.recover(static.field, state.sensors, state.coverage, cov, state.slot,
+                               static.scenario.sensors.arrival_cap_bits, streams.arrivals, changes)
+    return state._replace(glide=g._replace(flown=g.flown + 1, holds=holds), uav_xy=xy, coverage=cov,
+                          sensors=sensors, generated_bits=state.generated_bits + bits)
 
 
 def glide_position(start: FloatArray, target: FloatArray, slots: int, per_slot_m: float) -> FloatArray:
