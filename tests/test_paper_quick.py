@@ -64,7 +64,8 @@ def _check_outputs(out: Path) -> list[dict[str, object]]:
 
 
 @pytest.mark.timeout(900)  # ~2 min on two idle cores; the margin is for a shared machine
-def test_quick_all_decides_every_claim_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_quick_all_decides_every_claim_and_resumes(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "paper"
     first = jobs.code_hash(refresh=True)
     assert main([*QUICK, "--out", str(out)]) == 0
@@ -98,3 +99,11 @@ def test_quick_all_decides_every_claim_and_resumes(tmp_path: Path, capsys: pytes
     assert main(["paper", "rerender", str(out)]) == 0
     assert json.loads((out / "claims.json").read_text()) == claims
     assert (out / "fig5_gamma.png").exists() and "| C19 |" in (out / "REPORT.md").read_text()
+
+    # after an edit of the jobs' sources, rerender still renders the last run's results, and says so
+    capsys.readouterr()
+    monkeypatch.setattr(jobs, "code_hash", lambda refresh=False: "f" * 64)
+    assert main(["paper", "rerender", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "rendering that run's results" in said and "computed by other code" not in said
+    assert json.loads((out / "claims.json").read_text()) == claims

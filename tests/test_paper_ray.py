@@ -116,8 +116,18 @@ def _results(out: Path) -> dict[str, object]:
 def test_ray_cluster_matches_the_local_pool_bit_for_bit(ray_cluster: str, tmp_path: Path) -> None:
     import ray
 
+    from uavmec.paper import jobs
+
+    first = jobs.code_hash(refresh=True)
+
+    def same_code() -> None:  # in a tree another process edits meanwhile, the runs rightly refuse mixed code
+        if jobs.code_hash(refresh=True) != first:
+            pytest.skip("source files of the jobs changed during the test (edited meanwhile): not comparable")
+
     t0 = time.perf_counter()
-    assert main([*SUBSET, "--workers", "2", "--out", str(tmp_path / "pool")]) == 0
+    rc = main([*SUBSET, "--workers", "2", "--out", str(tmp_path / "pool")])
+    same_code()
+    assert rc == 0
     pool_s = time.perf_counter() - t0
     # both nodes joined: the head's CPU and the worker's
     deadline = time.monotonic() + 60
@@ -129,8 +139,10 @@ def test_ray_cluster_matches_the_local_pool_bit_for_bit(ray_cluster: str, tmp_pa
     finally:
         ray.shutdown()
     t0 = time.perf_counter()
-    assert main([*SUBSET, "--executor", "ray", "--address", ray_cluster, "--out", str(tmp_path / "ray")]) == 0
+    rc = main([*SUBSET, "--executor", "ray", "--address", ray_cluster, "--out", str(tmp_path / "ray")])
     ray_s = time.perf_counter() - t0
+    same_code()
+    assert rc == 0
     print(f"\nlocal pool (2 workers) {pool_s:.1f} s, Ray (head + 1 worker node, 1 CPU each) {ray_s:.1f} s")
     a, b = _store(tmp_path / "pool"), _store(tmp_path / "ray")
     assert list(a) == list(b) and len(a) == 2 + 28  # same jobs under the same keys (spec + scenario + code)

@@ -54,7 +54,7 @@ class Plan:
     @classmethod
     def make(cls, quick: bool, gamma_runs: int | None = None, seeds: int | None = None) -> Plan:
         if quick:
-            return cls(True, 150, 60, gamma_runs or 2, seeds or 2)
+            return cls(True, 120, 40, gamma_runs or 2, seeds or 2)
         return cls(False, 10_000, 3000, gamma_runs or GAMMA_RUNS, seeds or SEEDS)
 
     def as_dict(self) -> dict[str, Any]:

@@ -169,7 +169,7 @@ def run_paper(which: str, out: Path, *, quick: bool = False, workers: int | None
     if res.computed:
         man["invocations"].append({"wall_s": time.perf_counter() - t0, "computed": res.computed,
                                    "executor": executor, "workers": made[0].workers, "machine": machine(),
-                                   "code": store.code[:12], "finished": time.strftime("%Y-%m-%d %H:%M:%S %Z")})
+                                   "code": store.code, "finished": time.strftime("%Y-%m-%d %H:%M:%S %Z")})
         store.write_manifest(man)
     elif _up_to_date(out, store):
         say(f"outputs in {out} are up to date")
@@ -183,24 +183,39 @@ def run_paper(which: str, out: Path, *, quick: bool = False, workers: int | None
 
 def rerender(out: Path, say: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Claims, figures, results.json and REPORT.md again from the job store in `out/jobs` alone (after a
-    change to the claim tests, the figures or the report). Every job must be in the store."""
+    change to the claim tests, the figures or the report). Every job must be in the store, computed by
+    the current code or, failing that, by the code of the run that last computed jobs there (said so)."""
     t0 = time.perf_counter()
-    store = Store(out, jb.code_hash(refresh=True), say)
-    man = store.manifest()
+    current = jb.code_hash(refresh=True)
+    man = Store(out, current, say).manifest()
     figs = tuple(man["figures"])
     plan = ex.Plan(**man["plan"])
     if plan.quick:
         say(SMOKE_LINE)
     paths, replays = ex.path_jobs(figs, plan), ex.replay_jobs(figs, plan)
+    last = next((r["code"] for r in reversed(man.get("invocations", [])) if len(r.get("code", "")) == 64), None)
+    codes = [current] + ([last] if last and last != current else [])
+    for i, code in enumerate(codes):
+        quiet = i + 1 < len(codes)
+        store = Store(out, code, (lambda _: None) if quiet else say)
+        if i:
+            say(f"store: the source changed since the last run; rendering that run's results (code {code[:12]}, "
+                f"this code is {current[:12]})")
 
-    def none() -> executors.Executor:
-        raise MissingJobs(f"{out}/jobs lacks some of the {len(paths) + len(replays)} jobs of this run (see above): "
-                          f"run the same `uavmec paper ... --out {out}` again to compute them")
+        def none() -> executors.Executor:
+            raise MissingJobs(f"{out}/jobs lacks some of the {len(paths) + len(replays)} jobs of this run: run the "
+                              f"same `uavmec paper ... --out {out}` again to compute them")
 
-    res = ex.run_all(paths, replays, none, store, progress=False, say=say)
-    meta = {"command": f"uavmec paper rerender {out}", "wall_s": time.perf_counter() - t0, "workers": 0,
-            "executor": "none"}
-    return _write_all(out, figs, plan, res, meta, store)
+        try:
+            res = ex.run_all(paths, replays, none, store, progress=False, say=(lambda _: None) if quiet else say)
+        except MissingJobs:
+            if quiet:
+                continue
+            raise
+        meta = {"command": f"uavmec paper rerender {out}", "wall_s": time.perf_counter() - t0, "workers": 0,
+                "executor": "none"}
+        return _write_all(out, figs, plan, res, meta, store)
+    raise AssertionError("unreachable")
 
 
 def rerender_results(out: Path) -> list[dict[str, Any]]:
