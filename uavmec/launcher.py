@@ -312,15 +312,18 @@ def trouble(summary: dict[str, Any]) -> list[str]:
 
 
 def final_line(summary: dict[str, Any], out: Path) -> str:
-    """`up`'s last console line: the run's figures, then what went wrong (if anything) and the checkpoint."""
+    """`up`'s last console line: the run's figures, then what went wrong (if anything) and the size of
+    the cloud's checkpoint, OUT/cloud.ckpt (not in summary.json: a report from a recording could not
+    know it)."""
     line = (f"{summary['slots']} slots in {summary['wall_s']:.1f} s ({summary['slots_per_s']:.1f} slots/s) over "
             f"{summary['uavs'] + 2} processes: mean urgency {summary['mean_urgency']:.2f}, "
             f"mean queue {summary['mean_queue_bits']:.4g} bits")
     said = trouble(summary)
     if said:
         line += "; " + "; ".join(said)
-    if summary.get("checkpoint_bytes"):
-        line += f"; cloud.ckpt {summary['checkpoint_bytes'] / 1e6:.1f} MB"
+    ckpt = checkpoint_bytes(out / "cloud.ckpt")
+    if ckpt:
+        line += f"; cloud.ckpt {ckpt / 1e6:.1f} MB"
     return f"{line} -> {out}"
 
 
@@ -401,9 +404,6 @@ def _up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     summary.update(asm.service_figures())  # agent restarts show as agent_rejoins (the twin counts them)
     if restarts:  # only `up` knows (a report from a recording has the rest)
         summary["service_restarts"] = dict(sorted(restarts.items()))
-    ckpt = out / "cloud.ckpt"
-    if ckpt.exists():
-        summary["checkpoint_bytes"] = checkpoint_bytes(ckpt)
     grid = asm.urgency_map.grid() if asm.urgency_map is not None else None
     import numpy as np
 
