@@ -335,7 +335,7 @@ def _runs_of(d: dict[str, Any]) -> dict[str, Arr]:
     return {k: np.asarray(v, dtype=np.float64) for k, v in d["runs"].items()}
 
 
-def coverage_claims(cov: dict[str, Any], al: dict[str, Any] | None = None) -> list[Claim]:
+def coverage_claims(cov: dict[str, Any]) -> list[Claim]:
     r = {k: _runs_of(cov[k]) for k in FOUR}
     m = {k: r[k]["mean"] for k in FOUR}
     s = {k: r[k]["std"] for k in FOUR}

@@ -215,6 +215,34 @@ def run_all(paths: list[PathJob], replays: list[ReplayJob], make_executor: Calla
     t0 = time.perf_counter()
     slots_of = {j.key: j.slots for j in paths}
     uavs_of = {j.key: j.uavs for j in paths}
+    out_paths, out_replays, keys, todo_paths, todo_replays = _from_store(paths, replays, store, uavs_of)
+    if store is not None:
+        store.report_stale()
+    cached = len(out_paths) + len(out_replays)
+    todo = len(todo_paths) + len(todo_replays)
+    if cached and todo:
+        say(f"store: {cached} of {cached + todo} jobs already done, computing the other {todo}")
+    elif cached:
+        say(f"store: all {cached} jobs already done")
+    if not todo:
+        return Results(out_paths, out_replays, time.perf_counter() - t0, 0)
+    executor = make_executor()
+    bar = _Bar(estimate(todo_paths, todo_replays, slots_of), todo, cached, progress)
+    try:
+        _compute(todo_paths, todo_replays, executor, store, keys, out_paths, out_replays, slots_of, uavs_of, bar)
+    except BaseException:
+        bar.bar.close()
+        raise
+    finally:
+        if store is not None:
+            store.flush()  # what finished is on disk, also when the run stops
+    bar.close()
+    return Results(out_paths, out_replays, time.perf_counter() - t0, todo)
+
+
+def _from_store(paths: list[PathJob], replays: list[ReplayJob], store: Store | None, uavs_of: dict[str, int]
+                ) -> tuple[dict[str, PathOut], dict[str, ReplayOut], dict[str, str], list[PathJob], list[ReplayJob]]:
+    """The results `store` holds, the store key of every job, and the jobs left to compute."""
     out_paths: dict[str, PathOut] = {}
     out_replays: dict[str, ReplayOut] = {}
     keys: dict[str, str] = {}
@@ -236,25 +264,7 @@ def run_all(paths: list[PathJob], replays: list[ReplayJob], make_executor: Calla
                 out_replays[r.key] = got
                 continue
         todo_replays.append(r)
-    if store is not None:
-        store.report_stale()
-    cached = len(out_paths) + len(out_replays)
-    todo = len(todo_paths) + len(todo_replays)
-    if cached and todo:
-        say(f"store: {cached} of {cached + todo} jobs already done, computing the other {todo}")
-    elif cached:
-        say(f"store: all {cached} jobs already done")
-    if not todo:
-        return Results(out_paths, out_replays, time.perf_counter() - t0, 0)
-    executor = make_executor()
-    bar = _Bar(estimate(todo_paths, todo_replays, slots_of), todo, cached, progress)
-    try:
-        _compute(todo_paths, todo_replays, executor, store, keys, out_paths, out_replays, slots_of, uavs_of, bar)
-    except BaseException:
-        bar.bar.close()
-        raise
-    bar.close()
-    return Results(out_paths, out_replays, time.perf_counter() - t0, todo)
+    return out_paths, out_replays, keys, todo_paths, todo_replays
 
 
 def _compute(todo_paths: list[PathJob], todo_replays: list[ReplayJob], executor: Executor, store: Store | None,
@@ -296,4 +306,4 @@ def _keep(job: jb.Job, res: jb.Out, code: str, store: Store | None, keys: dict[s
                         f"{code[:12]}): source files changed during the run, or a node runs another commit. The "
                         "finished jobs are stored: rerun on one version of the code")
     if store is not None:
-        store.save(job, keys[job.key], res, uavs_of.get(job.trace_key, 0) if isinstance(job, ReplayJob) else 0)
+        store.save_soon(job, keys[job.key], res, uavs_of.get(job.trace_key, 0) if isinstance(job, ReplayJob) else 0)

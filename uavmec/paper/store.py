@@ -17,6 +17,7 @@ import os
 import zipfile
 from collections import Counter
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,8 @@ class Store:
         self.say = say
         self.keys: dict[str, str] = {}
         self.stale: Counter[str] = Counter()
+        self._writer: ThreadPoolExecutor | None = None
+        self._writes: list[Future[None]] = []
 
     # ---- keys
 
@@ -111,6 +114,18 @@ class Store:
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
         os.replace(tmp, p)
+
+    def save_soon(self, job: jb.Job, key: str, out: jb.Out, uavs: int = 0) -> None:
+        """`save` on a writer thread, so the driver goes on dispatching jobs; `flush` waits for it."""
+        if self._writer is None:
+            self._writer = ThreadPoolExecutor(1, thread_name_prefix="store")
+        self._writes.append(self._writer.submit(self.save, job, key, out, uavs))
+
+    def flush(self) -> None:
+        """Every `save_soon` written (its errors raised here)."""
+        writes, self._writes = self._writes, []
+        for f in writes:
+            f.result()
 
     def write_manifest(self, manifest: dict[str, Any]) -> None:
         p = self.dir / "run.json"
