@@ -54,6 +54,11 @@ def cmd_paper(args: argparse.Namespace) -> int:
             if args.out is None:
                 print("uavmec paper: --out DIR is required", file=sys.stderr)
                 return 2
+            for name in ("workers", "gamma_runs", "seeds"):
+                v = getattr(args, name)
+                if v is not None and v < 1:
+                    print(f"uavmec paper: --{name.replace('_', '-')} must be >= 1, got {v}", file=sys.stderr)
+                    return 2
             out = args.out
             claims = run_paper(args.figure, out, quick=args.quick, workers=args.workers, gamma_runs=args.gamma_runs,
                                seeds=args.seeds, progress=not args.quiet, executor=args.executor,
