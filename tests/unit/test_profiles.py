@@ -147,8 +147,6 @@ def test_authors_profile_matches_the_committed_curves_of_their_code() -> None:
     sys.path.insert(0, str(ROOT / "bench"))
     from authors_crosscheck import our_curve
 
-    if not REFERENCE.exists():  # until the reference run of their code is committed
-        pytest.skip(f"{REFERENCE} not there yet")
     ref = json.loads(REFERENCE.read_text())
     assert ref["uavs"] == 6 and ref["slots"] == 300 and len(ref["seeds"]) >= 5
     theirs_mean, theirs_half = _window_bands(ref["curves"])
