@@ -218,7 +218,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from uavmec.train import cmd_train as train
 
     configure_torch(1)
-    scn = load_scenario(args.config) if args.config else Scenario()
+    scn = base_scenario(args)
     if args.sight is not None:
         scn = scn.with_(learning={"sight_m": args.sight})
     return train(scn, args)
@@ -343,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train the learned coverage planner offline (or --eval a model)")
     tr.add_argument("--config", type=Path, help="scenario TOML file (defaults: the paper's scenario)")
+    add_profile_arg(tr)
     tr.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side (default 3)")
     tr.add_argument("--uavs", default="6,9", help="fleet sizes, episodes alternate over them (default 6,9)")
     tr.add_argument("--seeds", default="100-103", help="training seeds (default 100-103; evaluation uses 0-4)")
