@@ -86,9 +86,10 @@ class BringUpOptions:
     """no HEARTBEAT this long while flying: the link dropped."""
     takeoff_tolerance: float = 0.95
     """takeoff done at this fraction of the altitude."""
-    speed_factor: float = 1.0
-    """the speed limit set (MAV_CMD_DO_CHANGE_SPEED) as a multiple of the path speed: above 1 leaves the
-    autopilot room to catch up with its trajectory after a turn (the trajectory itself moves at the path speed)."""
+    speed_factor: float = 2.5
+    """the speed limit set (MAV_CMD_DO_CHANGE_SPEED) as a multiple of the path speed: the trajectory moves at
+    the path speed, the limit above it lets the vehicle catch up after a turn (at 1, ArduCopter SITL's
+    step-end error was p95 10.7 m; at 2.5 with agile tuning, 1.6 m)."""
 
 
 @dataclass
@@ -130,6 +131,7 @@ class AutopilotBringUp:
         self.home_set = False
         self.speed_set = False
         self.takeoff_target_m: float | None = None
+        self.takeoff_accepted = False
         self.last_refusal: str | None = None
         self.last_failsafe_text: tuple[float, str] | None = None
         self.t_start: float | None = None
@@ -272,7 +274,7 @@ class AutopilotBringUp:
                 self._stop(Phase.HOLDING, f"failsafe: {st.text}", now)
             return
         if self.phase in (Phase.CONFIGURE, Phase.ARMING, Phase.TAKEOFF) and (
-                low.startswith(("prearm", "arm:", "mode change", "arming")) or "fail" in low or "need" in low):
+                low.startswith(("prearm", "arm:", "mode change")) or "fail" in low or "need" in low):
             self.last_refusal = st.text
             self._say(f"vehicle {self.sysid} refuses: {st.text}")
         elif st.severity <= ap.SEVERITY_WARNING:
@@ -288,6 +290,9 @@ class AutopilotBringUp:
             if not ack.accepted:
                 self._say(f"vehicle {self.sysid}: speed change {ack.result_name}; flying at its own speed")
             self._fly(now)
+            return
+        if c == mavlink2.MAV_CMD_NAV_TAKEOFF and ack.accepted:
+            self.takeoff_accepted = True
             return
         if c == mavlink2.MAV_CMD_DO_SET_HOME:
             self.home_set = self.home_set or ack.accepted
@@ -377,7 +382,7 @@ class AutopilotBringUp:
         if not self.home_set and pos is not None and self._due("home", now, 2.0):
             # home on the area's ground under the vehicle (not "here": that would put it in the air)
             out.append(ap.set_home_command(s, pm.GeoOrigin(*pm.ned_to_geodetic(self.origin, pos[0], pos[1], 0.0))))
-        if not self.is_px4 and self._due("takeoff", now, 3.0):
+        if not self.is_px4 and not self.takeoff_accepted and self._due("takeoff", now, 3.0):
             out.append(ap.takeoff_command(s, alt))
         if pos is not None and pos[2] >= self.opt.takeoff_tolerance * alt:
             self._say(f"vehicle {self.sysid}: at {pos[2]:.1f} m after {now - self.t_phase:.1f} s of climb")

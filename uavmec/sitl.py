@@ -36,6 +36,10 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("uavmec.sitl")
 
+AGILE_PARAMS: dict[str, float] = {"WPNAV_ACCEL": 1000.0, "PSC_JERK_XY": 20.0, "ANGLE_MAX": 4500.0}
+"""ArduCopter tuning for the twin's paths (a new heading every 8 m / 2.5 s, reversals included): 10 m/s^2
+horizontal acceleration, jerk 20 m/s^3, 45 degree lean. With the defaults (2.5 m/s^2, 30 degrees) one
+vehicle's step-end error was p95 10.7 m at SITL --speedup 4; with these, 1.6 m (README)."""
 ENV_BINARY = "UAVMEC_ARDUCOPTER"
 ENV_DEFAULTS = "UAVMEC_ARDUCOPTER_DEFAULTS"
 BASE_PORT = 5760
@@ -70,7 +74,7 @@ class SitlVehicle:
     workdir: Path
     speedup: float = 4.0
     defaults: Path | None = None
-    extra_params: dict[str, float] = field(default_factory=dict)
+    extra_params: dict[str, float] = field(default_factory=lambda: dict(AGILE_PARAMS))
     base_port: int = BASE_PORT
     """SITL's --base-port: instance k's SERIAL0 is base_port + 10 k."""
     proc: subprocess.Popen[bytes] | None = None

@@ -25,7 +25,7 @@ from core.config import Scenario
 from core.kinematics import action_vectors, clip_to_area
 from core.terrain import altitude_at
 from protocol import mavlink as pm
-from uavmec.sitl import ENV_BINARY, SitlVehicle, default_params, home_of
+from uavmec.sitl import AGILE_PARAMS, ENV_BINARY, SitlVehicle, default_params, home_of
 
 pytestmark = pytest.mark.sitl
 
@@ -83,13 +83,17 @@ def test_one_vehicle_armed_and_flown_through_20_path_steps(tmp_path: Path) -> No
     speed = pm.path_speed_m_s(scn.fleet.step_m, scn.fleet.slots_per_step, scn.slot_s)
     step_s = scn.fleet.slots_per_step * scn.slot_s
     lines: list[str] = []
+    params = {**AGILE_PARAMS, **{k: float(v) for k, v in (kv.split("=") for kv in
+                                                         os.environ.get("UAVMEC_SITL_PARAMS", "").split(",") if kv)}}
     vehicle = SitlVehicle(binary, 0, home_of(origin, float(start[0]), float(start[1])), tmp_path / "sitl0",
-                          speedup=speedup)
+                          speedup=speedup, extra_params=params)
     t_up = time.monotonic()
-    with vehicle, FlightControllerLink(vehicle.sysid, vehicle.agent_address, speed_m_s=speed) as link:
+    rate = float(os.environ.get("UAVMEC_SITL_SETPOINT_HZ", "4"))
+    with vehicle, FlightControllerLink(vehicle.sysid, vehicle.agent_address, speed_m_s=speed,
+                                       setpoint_rate_hz=rate) as link:
         sup = AutopilotSupervisor(link, origin, lambda: float(altitude_at(terrain, start[None])[0]),
                                   BringUpOptions(arm_timeout_s=240.0 / min(speedup, 4.0) + 30.0,
-                                                 speed_factor=float(os.environ.get("UAVMEC_SITL_SPEED_FACTOR", "1"))),
+                                                 speed_factor=float(os.environ.get("UAVMEC_SITL_SPEED_FACTOR", "2.5"))),
                                   on_line=lambda ln: lines.append(f"{time.monotonic() - t_up:6.1f} s  {ln}")).attach()
         link.start(0.01)
         flying = sup.wait_flying()
@@ -124,7 +128,8 @@ def test_one_vehicle_armed_and_flown_through_20_path_steps(tmp_path: Path) -> No
         landed = sup.finish()
         ex, e3 = np.array(errors_xy), np.array(errors_3d)
         real = (_boot_s(link) or boot) - boot
-        print(f"SITL --speedup {speedup:g}, altitude {alt:.1f} m, path speed {speed:.2f} m/s, {STEPS} path steps")
+        print(f"SITL --speedup {speedup:g}, altitude {alt:.1f} m, path speed {speed:.2f} m/s, {STEPS} path steps, "
+              f"params {params}, speed limit x{b.opt.speed_factor:g}")
         print(f"warm-up: first heartbeat -> armed in guided {b.warm_up_s():.1f} s wall, up -> flying "
               f"{t_flying:.1f} s wall (autopilot clock at {boot:.1f} s); 20 steps took {t_steps:.1f} s wall")
         print(f"waypoint error (horizontal) m: min {ex.min():.2f} median {_pct(ex, 50):.2f} p95 {_pct(ex, 95):.2f} "

@@ -104,7 +104,7 @@ def test_full_bring_up_in_order() -> None:
     out = s.feed(hb(armed=True, mode=GUIDED))
     assert s.b.phase is Phase.SPEED
     speed = [m for m in out if pm.msg_type(m) == "COMMAND_LONG" and m.command == mavlink2.MAV_CMD_DO_CHANGE_SPEED]
-    assert speed and speed[0].param2 == pytest.approx(3.2) and speed[0].param1 == 1
+    assert speed and speed[0].param2 == pytest.approx(3.2 * 2.5) and speed[0].param1 == 1  # room to catch up
     s.feed(ack(mavlink2.MAV_CMD_DO_CHANGE_SPEED))
     assert s.b.phase is Phase.FLYING and s.b.setpoints_allowed and s.b.speed_set
     assert s.b.warm_up_s() == pytest.approx(0.2)
@@ -300,7 +300,7 @@ def test_supervisor_flies_a_vehicle_over_tcp() -> None:
             assert link.setpoints_sent == 0
             link._target = None
             assert sup.wait_flying(10.0), lines
-            assert v.origin == ORIGIN and v.speed == pytest.approx(3.2) and v.armed and v.mode == GUIDED
+            assert v.origin == ORIGIN and v.speed == pytest.approx(8.0) and v.armed and v.mode == GUIDED
             assert v.setpoints == [] and link.position_m == pytest.approx((0.0, 0.0, 20.0), abs=1.0)
             assert sum("refuses: PreArm: Need Position Estimate" in ln for ln in lines) == 1
             link.goto(8.0, 0.0, 20.0)
