@@ -140,3 +140,33 @@ def test_one_vehicle_armed_and_flown_through_20_path_steps(tmp_path: Path) -> No
         assert landed, sup.bringup.reason
         assert _pct(ex, 95) <= P95_TARGET_M, f"p95 {_pct(ex, 95):.2f} m > {P95_TARGET_M} m: {path}"
     assert not vehicle.running()
+
+
+def test_three_vehicles_fly_a_200_slot_run(tmp_path: Path) -> None:
+    """K = 3 SITL vehicles through `up` (python -m uavmec.sitl), lock-step on their clocks: books balanced,
+    every vehicle flying then landed, no failsafe, each agent's step-end error p95 <= 3 m."""
+    import json
+    import re
+
+    from uavmec.engine import RunOptions
+    from uavmec.launcher import UpOptions
+    from uavmec.sitl import up_with_sitl
+
+    binary = _binary()
+    speedup = float(os.environ.get("UAVMEC_SITL_SPEEDUP", "4"))
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    up_with_sitl(Scenario().with_(fleet={"count": 3}),
+                 UpOptions(run=RunOptions(slots=200, policy="random", learn=False, progress=False), out=out,
+                           pictures=False, timeout_s=900.0), binary, speedup)
+    summary = json.loads((out / "summary.json").read_text())
+    print(f"\nK = 3 SITL at --speedup {speedup:g}: 200 slots in {time.monotonic() - t0:.0f} s wall")
+    assert summary["slots"] == 200 and summary["books_balanced"] and summary["agent_rejoins"] == 0
+    for k in range(3):
+        log = (out / "logs" / f"agent-{k}.log").read_text()
+        assert "landed and disarmed" in log and "leaves the run" not in log, log[-3000:]
+        m = re.search(r"'fc_step_error_p50_mm': (\d+), 'fc_step_error_p95_mm': (\d+)", log)
+        assert m is not None, log[-3000:]
+        p50, p95 = int(m.group(1)) / 1000, int(m.group(2)) / 1000
+        print(f"agent {k}: step-end error median {p50:.2f} m, p95 {p95:.2f} m")
+        assert p95 <= P95_TARGET_M
