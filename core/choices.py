@@ -8,8 +8,9 @@ PolicyName = Literal["dqn", "random", "greedy", "hover", "coordinated", "learned
 """Path policies: the paper's DQN, the random, greedy-coverage and hover baselines, the coordinated rule
 (sequential greedy with look-ahead) and the learned coverage planner (core.coverage, docs/planner.md)."""
 POLICIES: tuple[PolicyName, ...] = get_args(PolicyName)
-LEARNED_POLICIES: frozenset[PolicyName] = frozenset({"dqn"})
-"""Policies with a network the cloud trains (weights, replay, experiences)."""
+LEARNED_POLICIES: frozenset[PolicyName] = frozenset({"dqn", "learned"})
+"""Policies with a network a central learner trains (weights, replay, experiences); summary.json's
+"learn" is true only for these."""
 
 AllocatorName = Literal["lyapunov", "even", "edge", "offload", "maxload"]
 """Per-slot allocation schemes: the Lyapunov rule (P2-B) and the paper's baselines (core.lyapunov.ALLOCATORS)."""

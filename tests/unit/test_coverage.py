@@ -147,6 +147,16 @@ def test_path_layer_runs_give_the_engines_urgency() -> None:
         np.testing.assert_array_equal(fly(SMALL, 3, SMALL.seed, 60, policy, net), full, err_msg=policy)
 
 
+def test_sim_summary_says_whether_the_learned_planner_learned(tmp_path: Path) -> None:
+    import json
+
+    for extra, learned in (([], True), (["--eval"], False)):
+        out = tmp_path / f"s{learned}"
+        assert main(["sim", "--uavs", "3", "--slots", "20", "--policy", "learned", "--out", str(out), "--quiet",
+                     "--no-pictures", *extra]) == 0
+        assert json.loads((out / "summary.json").read_text())["learn"] is learned
+
+
 def test_bad_planner_model_is_one_line_in_sim(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "broken.planner"
     bad.write_bytes(DEFAULT_MODEL.read_bytes()[:100])
