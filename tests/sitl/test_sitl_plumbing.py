@@ -87,13 +87,24 @@ def test_bring_up_and_fly_a_sitl_instance(tmp_path: Path) -> None:
         assert sum("Need Position Estimate" in ln for ln in lines) == 1
         assert any("EKF origin at the area's georeference" in ln for ln in lines)
         assert (sup.bringup.warm_up_s() or 0) > 0.5  # 8 s of the autopilot's clock at speedup 8
+        # at its takeoff altitude (the bring-up calls it flying a little below it, as ArduCopter does)
+        link.wait_for(lambda lk: lk.position_m is not None and math.dist(lk.position_m, (120.0, 80.0, 30.0)) < 1.0,
+                      5.0)
         pos = link.position_m
-        assert pos is not None and math.dist(pos, (120.0, 80.0, 30.0)) < 1.0
+        assert pos is not None and math.dist(pos, (120.0, 80.0, 30.0)) < 1.0, pos
         t0 = link.autopilot_time_s() or 0.0
         link.goto(128.0, 80.0, 30.0, duration_s=2.5)
         assert link.wait_for(lambda lk: (lk.autopilot_time_s() or 0) >= t0 + 2.5, 5.0)
+
+        def arrived(lk: FlightControllerLink) -> bool:
+            q = lk.position_m
+            return q is not None and math.dist(q[:2], (128.0, 80.0)) < 0.6
+
+        # Arrived at the step's end, give or take one telemetry period of the stand-in on a loaded machine
+        # (a run at load 15 read it 0.008 m short at exactly t0 + 2.5 s).
+        assert link.wait_for(lambda lk: arrived(lk) or (lk.autopilot_time_s() or 0) >= t0 + 3.0, 5.0)
         p = link.position_m
-        assert p is not None and math.dist(p[:2], (128.0, 80.0)) < 0.6
+        assert p is not None and math.dist(p[:2], (128.0, 80.0)) < 0.6, p
         assert sup.finish(10.0)
         pid = v.proc.pid if v.proc else None
     assert pid is not None and not v.running()  # stopped by its PID
