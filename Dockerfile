@@ -15,13 +15,10 @@ ENV PYTHONUNBUFFERED=1 \
 
 RUN pip install --index-url "${TORCH_INDEX}" "torch${TORCH_VERSION:+==${TORCH_VERSION}}"
 
+# The whole build context, as .dockerignore filters it (no tests, docs, runs, virtual environments):
+# every package pyproject.toml's [tool.setuptools.packages.find] names comes along, new ones too.
 WORKDIR /src
-COPY pyproject.toml README.md ./
-COPY protocol ./protocol
-COPY uavmec ./uavmec
-COPY twin ./twin
-COPY agents ./agents
-COPY cloud ./cloud
+COPY . .
 RUN pip install . && rm -rf /src/build
 
 # An unprivileged user; /data (recordings, models, reports) is the compose file's volume.

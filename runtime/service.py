@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import zenoh
@@ -42,11 +43,14 @@ class ServiceError(RuntimeError):
     """A service cannot run (its peers never came, the run's metadata is missing...)."""
 
 
-def serve_meta(bus: Bus, meta: RunMeta) -> object:
-    """Answer queries on the run's meta key (late joiners: agents, cloud, recorders)."""
+def serve_meta(bus: Bus, meta: RunMeta, on_ask: Callable[[str], None] | None = None) -> object:
+    """Answer queries on the run's meta key (late joiners: agents, cloud, recorders); `on_ask` hears
+    the asker's service name (fetch_meta sends it as the query's attachment)."""
     payload = encode(meta)
 
     def on_query(query: zenoh.Query) -> None:
+        if on_ask is not None and query.attachment is not None:
+            on_ask(query.attachment.to_bytes().decode("utf-8", "replace"))
         query.reply(bus.keys.meta, payload)
 
     return bus.session.declare_queryable(bus.keys.meta, on_query)
@@ -56,7 +60,7 @@ def fetch_meta(bus: Bus, timeout_s: float) -> RunMeta:
     """Ask for the run's metadata until the twin answers; ServiceError after timeout_s."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        for reply in bus.session.get(bus.keys.meta, timeout=1.0):
+        for reply in bus.session.get(bus.keys.meta, timeout=1.0, attachment=bus.service):
             if reply.ok is None:
                 continue
             try:

@@ -337,17 +337,39 @@ def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: 
                            "cannot resume a run; start a new one with another --run-id")
     bus.watch_liveliness()
     meta = run_meta(scn, spec, opts)
-    queryable = serve_meta(bus, meta)
+    agents = twin.agents()
+    strays: set[str] = set()  # agents outside 0..K-1 that asked for the run: the run is misconfigured
+    queryable = serve_meta(bus, meta, lambda who: _note_stray(who, agents, strays))
     handover = twin.serve_handover()
     bus.announce()
-    need = ["cloud", *twin.agents(), *opts.wait_for]
-    missing = bus.wait_live(need, opts.join_timeout_s)
+    need = ["cloud", *agents, *opts.wait_for]
+    fleet = (f"--uavs {len(agents)}: agents 0..{len(agents) - 1}; with compose, UAVMEC_UAVS must equal the "
+             "number of agent services")
+
+    def no_strays(_: object = None) -> None:
+        if strays:
+            raise ServiceError(f"run {opts.run_id!r} cannot start: {', '.join(sorted(strays))} asked to join a "
+                               f"run of {fleet}")
+
+    missing = bus.wait_live(need, opts.join_timeout_s, no_strays)
+    no_strays()
     if missing and not opts.realtime:
-        raise ServiceError(f"lock-step run {opts.run_id!r} cannot start: {sorted(missing)} never appeared "
-                           f"within {opts.join_timeout_s:.0f} s")
+        raise ServiceError(_cannot_start(opts, missing, fleet))
     bus.publish(keys.meta, meta)
     bus.announce(CLOCK)  # the run is under way: a cloud that (re)starts now joins it mid-run
     try:
         return twin.run()
     finally:
         del queryable, handover
+
+
+def _note_stray(who: str, agents: list[str], strays: set[str]) -> None:
+    if who.startswith("agent-") and who not in agents:
+        strays.add(who)
+
+
+def _cannot_start(opts: ServiceOptions, missing: set[str], fleet: str) -> str:
+    """Why a lock-step run cannot start: the services that never appeared (agents: K may be wrong)."""
+    why = f" (the run has {fleet})" if any(m.startswith("agent-") for m in missing) else ""
+    return (f"lock-step run {opts.run_id!r} cannot start: {sorted(missing)} never appeared within "
+            f"{opts.join_timeout_s:.0f} s{why}")
