@@ -76,18 +76,18 @@ class Twin:
     def __init__(self, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus,
                  mavlink: TwinMavlinkOptions | None = None) -> None:
         self.scn, self.spec, self.opts, self.bus = scn, spec, opts, bus
-        self.k = scn.fleet.count
+        self.n_uavs = scn.fleet.count
         self.keys = bus.keys
         # telemetry: queues for the ledger, power and queue for the flight controllers' telemetry
         routes: Routes = {Topic.ACTION: "step", Topic.TELEMETRY: None}
-        self.mail = Mailbox(bus, routes, self.k)
+        self.mail = Mailbox(bus, routes, self.n_uavs)
         self.mail.on_message = self._on_message
-        self.ledger = QueueLedger(self.k)
+        self.ledger = QueueLedger(self.n_uavs)
         self.restored_bits = 0
         self.rejoins = 0
         self.ledger_lock = threading.Lock()  # the handover queryable answers from a Zenoh thread
         self.static, self.state, self.streams = w.make_world(scn)
-        self.live = np.ones(self.k, dtype=bool)
+        self.live = np.ones(self.n_uavs, dtype=bool)
         self.slot_period_s = scn.slot_s / opts.speed
         self.skipped = 0
         self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0}
@@ -159,7 +159,7 @@ class Twin:
     def serve_handover(self) -> object:
         def on_query(query: zenoh.Query) -> None:
             k = self.keys.uav_of(str(query.key_expr))
-            if k is None or k >= self.k:
+            if k is None or k >= self.n_uavs:
                 self.bus.reject("unknown_uav", f"handover query {query.key_expr}")
                 return
             query.reply(self.keys.uav(k, "handover"), encode(self.handover(k)))
@@ -167,11 +167,11 @@ class Twin:
         return self.bus.session.declare_queryable(self.keys.uav("*", "handover"), on_query)
 
     def agents(self) -> list[str]:
-        return [agent_service(i) for i in range(self.k)]
+        return [agent_service(i) for i in range(self.n_uavs)]
 
     def refresh_live(self) -> None:
         alive = self.bus.live()
-        live = np.array([agent_service(i) in alive for i in range(self.k)])
+        live = np.array([agent_service(i) in alive for i in range(self.n_uavs)])
         for i in np.flatnonzero(self.live & ~live):
             log.warning("agent %d is gone: its UAV holds position and collects nothing until it is back", i)
         for i in np.flatnonzero(live & ~self.live):
@@ -188,9 +188,9 @@ class Twin:
         if needs_square(self.spec.policy):
             sums = w.square_sums(self.static, self.state, xy)
         else:
-            sums = np.zeros((self.k, learn.grid, learn.grid))
+            sums = np.zeros((self.n_uavs, learn.grid, learn.grid))
         xs, ys = [float(v) for v in xy[:, 0]], [float(v) for v in xy[:, 1]]
-        for i in range(self.k):
+        for i in range(self.n_uavs):
             self.bus.publish(self.keys.uav(i, "square"), SensorSquare(
                 step=step, uav_id=i, centre_x_m=xs[i], centre_y_m=ys[i], sight_m=float(learn.sight_m),
                 grid=learn.grid, phi_sum=pack_array(sums[i], "<f8"), uav_x_m=xs, uav_y_m=ys))
@@ -201,8 +201,8 @@ class Twin:
             self.sleep_until(first_slot_deadline)
         else:
             self._wait_answers(Topic.ACTION, step)
-        actions = np.full(self.k, HOVER, dtype=np.int64)
-        for i in range(self.k):
+        actions = np.full(self.n_uavs, HOVER, dtype=np.int64)
+        for i in range(self.n_uavs):
             msg = self.mail.get(Topic.ACTION, step, i)
             if msg is not None:
                 actions[i] = msg.action
@@ -235,7 +235,7 @@ class Twin:
         dist = cloud_distance_m(xy, self.scn.radio)
         with self.ledger_lock:  # a handover sits before or after this slot's deliveries, never between
             self.ledger.delivered(t, out.collected_bits)
-            for i in range(self.k):
+            for i in range(self.n_uavs):
                 self.bus.publish(self.keys.uav(i, "collect"), Collection(
                     slot=t, uav_id=i, collected_bits=int(out.collected_bits[i]), gain=float(out.gain[i]),
                     cloud_distance_m=float(dist[i])))

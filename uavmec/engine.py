@@ -24,6 +24,7 @@ from cloud.coverage_learner import CoverageLearner, CoverageTraining
 from cloud.learning import FrameChain, Transition, make_learner
 from cloud.network import acting_params
 from core.allocate import Allocate, allocate_and_serve, allocator_for
+from core.arrays import FloatArray
 from core.books import Books
 from core.choices import POLICIES, AllocatorName, PolicyName, needs_square
 from core.config import Scenario
@@ -37,8 +38,6 @@ from core.streams import Stream, rng, torch_seed
 from twin import world as w
 from uavmec.planner_model import load_planner, save_planner
 from uavmec.runlog import RunLog
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
