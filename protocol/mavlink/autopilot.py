@@ -14,7 +14,7 @@ from typing import NamedTuple, cast
 from pymavlink.dialects.v20 import common as mavlink2
 
 from protocol.mavlink.builders import command_long
-from protocol.mavlink.codec import Decoded
+from protocol.mavlink.codec import Decoded, sort_parsed
 from protocol.mavlink.constants import COMP_AUTOPILOT, MAVLinkMessage
 from protocol.mavlink.frames import GeoOrigin
 from protocol.mavlink.parsers import msg_type
@@ -162,8 +162,7 @@ class StreamDecoder:
         self.mav = mav
 
     def feed(self, data: bytes) -> Decoded:
-        msgs: list[MAVLinkMessage] = []
-        bad = rejected = unknown = 0
+        bad = 0
         try:
             parsed = self.mav.parse_buffer(data) or []
         except Exception:  # robust parsing makes MAVError BAD_DATA; anything else: drop what is buffered
@@ -172,14 +171,4 @@ class StreamDecoder:
             self.mav.buf = bytearray()
             self.mav.buf_index = 0
             self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        for m in parsed:
-            if isinstance(m, mavlink2.MAVLink_bad_data):
-                if "signature" in str(m.reason):
-                    rejected += 1
-                else:
-                    bad += 1
-            elif isinstance(m, mavlink2.MAVLink_unknown):
-                unknown += 1  # ArduPilot's own dialect (EKF_STATUS_REPORT, ...): not ours to read
-            else:
-                msgs.append(m)
-        return Decoded(msgs, bad, rejected, unknown)
+        return sort_parsed(parsed, bad)

@@ -68,13 +68,29 @@ def decode(mav: mavlink2.MAVLink, data: bytes) -> Decoded:
     Datagram semantics: bytes left over from a truncated packet are dropped (counted bad) rather than
     kept for the next datagram, so one bad datagram cannot corrupt the next good one.
     """
-    msgs: list[MAVLinkMessage] = []
-    bad = rejected = unknown = 0
+    bad = 0
     try:
         parsed = mav.parse_buffer(data) or []
     except Exception:  # robust parsing turns MAVError into BAD_DATA; anything else is still garbage
         parsed = []
         bad += 1
+    msgs, bad, rejected, unknown = sort_parsed(parsed, bad)
+    if mav.buf_len() > 0:
+        bad += 1
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+    return Decoded(msgs, bad, rejected, unknown)
+
+
+
+
+def sort_parsed(parsed: list[MAVLinkMessage], bad: int = 0) -> Decoded:
+    """What a parser returned, sorted: messages, garbage (BAD_DATA), bad signatures, unknown ids (another
+    dialect, such as ArduPilot's own EKF_STATUS_REPORT: not ours to read)."""
+    msgs: list[MAVLinkMessage] = []
+    rejected = unknown = 0
     for m in parsed:
         if isinstance(m, mavlink2.MAVLink_bad_data):
             if "signature" in str(m.reason):
@@ -85,12 +101,4 @@ def decode(mav: mavlink2.MAVLink, data: bytes) -> Decoded:
             unknown += 1
         else:
             msgs.append(m)
-    if mav.buf_len() > 0:
-        bad += 1
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
     return Decoded(msgs, bad, rejected, unknown)
-
-
