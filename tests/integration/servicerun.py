@@ -60,10 +60,13 @@ def service_pid(run_id: str, service: str, uav: int | None = None) -> int | None
 
 
 def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tuple[int, str, int | None]],
-               timeout_s: float = 200) -> tuple[int, str, Path]:
+               timeout_s: float = 200, slow_twin_until: str | None = None) -> tuple[int, str, Path]:
     """`uavmec up` through a router on loopback; for each (slot, service, uav) of `kills`, once the
-    twin's clock passes that slot, SIGKILL the service (an agent: uav's), as a crash would. Returns
-    up's exit code, its stderr and its output folder."""
+    twin's clock passes that slot, SIGKILL the service (an agent: uav's), as a crash would. With
+    `slow_twin_until` "service: text", the twin then runs a quarter of the time (SIGSTOP/SIGCONT) until
+    that service's log holds that text: a lock-step run without a cloud runs faster than a restarted
+    cloud imports torch on a loaded machine, and the race is not what the test is about. Returns up's
+    exit code, its stderr and its output folder."""
     import json
     import signal
 
@@ -91,6 +94,8 @@ def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tupl
                 pid = service_pid(run_id, service, uav)
                 assert pid is not None, f"no {service} process of run {run_id}"
                 os.kill(pid, signal.SIGKILL)
+            if slow_twin_until is not None:
+                _slow_twin(run_id, out / "logs", slow_twin_until, up, deadline)
             _, err = up.communicate(timeout=timeout_s)
             del sub
     finally:
@@ -98,6 +103,23 @@ def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tupl
             up.kill()
         services.stop()
     return up.returncode, err, out
+
+
+def _slow_twin(run_id: str, logs: Path, until: str, up: subprocess.Popen[str], deadline: float) -> None:
+    import signal
+
+    service, text = until.split(": ", 1)
+    twin = service_pid(run_id, "twin")
+    assert twin is not None, f"no twin process of run {run_id}"
+    log = logs / f"{service}.log"
+    try:  # short stops: the twin's Zenoh session still sends its keep-alives (lease 10 s)
+        while up.poll() is None and time.monotonic() < deadline and text not in log.read_text(errors="replace"):
+            os.kill(twin, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(twin, signal.SIGCONT)
+            time.sleep(0.1)
+    finally:
+        os.kill(twin, signal.SIGCONT)
 
 
 def books_imbalance(summary: dict[str, int]) -> int:

@@ -75,16 +75,14 @@ def test_agent_and_cloud_crash_realtime(tmp_path: Path) -> None:
     _check_cloud_resumed(s, err, out, "crash", cloud_at // SPS)
 
 
-# Opt-in for now: on 2026-12-16 it failed in every run on the shared 2-core machine (load 5-15): the
-# restarted cloud was still starting when the 2800-slot run ended (it never logged "resuming"). Not yet
-# known whether that is only the restart's imports under load or a lock-step rejoin regression.
-@pytest.mark.slow
 def test_cloud_crash_lockstep(tmp_path: Path) -> None:
     """Lock-step does not stall on a cloud that is gone: the agents stop waiting for it when its
     liveliness token goes, and wait for it again once its PolicyReady comes back."""
-    slots, cloud_at = 2800, 125  # without a cloud the run goes on fast: room for it to come back (~8 s)
+    # Without a cloud the run goes on fast (~170 slots/s): the twin is slowed until the restarted cloud
+    # resumes, which took 18 s at load 11 (torch imports), longer than the rest of the run.
+    slots, cloud_at = 1400, 125
     code, err, out = up_killing(tmp_path, "lockcrash", [*ARGS, "--slots", str(slots), "--answer-timeout", "60"],
-                                [(cloud_at, "cloud", None)])
+                                [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcrash")
     s = _summary(code, err, out)
     _check_cloud_resumed(s, err, out, "lockcrash", cloud_at // SPS)
     for k in range(2):
