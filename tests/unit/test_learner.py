@@ -365,3 +365,20 @@ def test_learns_known_best_action() -> None:
     q = policy.q_values(obs)[0]
     assert int(np.argmax(q)) == 3, (before, q)
     assert q[3] > 0.5 and np.max(np.delete(q, 3)) < 0.3
+
+
+@pytest.mark.parametrize(("every", "grad_steps"), [(1, 6), (2, 3), (4, 1)])
+def test_train_every_takes_a_gradient_step_every_n_path_steps(every: int, grad_steps: int) -> None:
+    """learning.train_every: transitions enter the replay every path step, gradient steps only on multiples."""
+    from cloud.learning import Transition, learn_step
+
+    learner = Learner(small_cfg(batch_size=4, warmup=4, train_every=every), init_seed=0,
+                      rng=np.random.default_rng(0))
+    frames = np.zeros((4, 84, 84), dtype=np.float32)
+    losses = []
+    for t in range(1, 7):
+        tr = Transition(frames + t, None, np.arange(4) % 9, np.full(4, 0.1))
+        losses.append(learn_step(learner, tr, frames + t + 1, t)[1])
+    assert len(learner.memory) == 24
+    assert learner.grad_steps == grad_steps
+    assert [t for t, loss in enumerate(losses, 1) if loss is not None] == list(range(every, 7, every))
