@@ -26,9 +26,11 @@ A real autopilot (`--bring-up`, implied by a `tcp:` address) is brought up befor
 (`agents.autopilot`: heartbeat, streams, EKF origin at the area's georeference, guided, arm, takeoff to
 its region's altitude, the path speed); at the run's end it lands and disarms. A vehicle that stops
 flying guided (link lost, mode changed by someone else, failsafe, not ArduPilot or PX4) is held: the agent
-sends it nothing more and leaves the run at the next path step like a crashed agent (its UAV covers
+sends it nothing more and leaves the run at the next slot like a crashed agent (its UAV covers
 nothing; the twin keeps its queue), having logged why once. One that refuses to arm or take off longer
-than the bring-up's timeouts fails the agent with the autopilot's reason.
+than the bring-up's timeouts fails the agent with the autopilot's reason. Every slot the agent relays
+where its vehicle is (UavPose, area frame), in lock-step once the slot has ended on the vehicle's clock:
+a twin that follows the vehicles (`twin --fleet-from-autopilots`) places its UAV there.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ from protocol.messages import (
     QueueHandover,
     RunMeta,
     SensorSquare,
+    UavPose,
     pack_array,
 )
 from runtime.bus import Bus
@@ -161,6 +164,10 @@ class Agent:
         """largest horizontal distance seen between the controller's position and the twin's, m."""
         self.step_end_s: float | None = None
         """a real autopilot: when the path step being flown ends on the vehicle's clock."""
+        self.step_start_s: float | None = None
+        """a real autopilot: when the path step being flown began on the vehicle's clock."""
+        self.planned: np.ndarray | None = None
+        """the waypoint of the path step being flown."""
         self.step_errors_m: list[float] = []
         """a real autopilot: each path step's end position's horizontal distance from its waypoint, m."""
 
@@ -332,14 +339,36 @@ class Agent:
         if pos is not None:
             err = float(np.hypot(pos[0] - here[0], pos[1] - here[1]))
             self.fc_position_error_m = max(self.fc_position_error_m, err)
-            if self.step_end_s is not None:
-                self.step_errors_m.append(err)
+            if self.step_end_s is not None and self.planned is not None:
+                self.step_errors_m.append(float(np.hypot(pos[0] - self.planned[0], pos[1] - self.planned[1])))
             if err > POSITION_CHECK_M and not self.opts.realtime:
                 self.fc_position_off += 1
         alt = float(altitude_at(self.terrain, target[None])[0])
         self.link.goto(float(target[0]), float(target[1]), alt, duration_s=step_s)
+        self.planned = target
         t = self.link.autopilot_time_s()
-        self.step_end_s = None if t is None or self.autopilot is None else t + step_s
+        self.step_start_s = None if t is None or self.autopilot is None else t
+        self.step_end_s = None if self.step_start_s is None else self.step_start_s + step_s
+
+    def report_pose(self, slot: int) -> None:
+        """A real autopilot: relay where the vehicle is at the end of `slot` (lock-step: once the vehicle's own
+        clock is there; real time: now), for a twin that follows the vehicles (twin.fleet)."""
+        if self.autopilot is None or self.link is None or self.autopilot_stopped():
+            return
+        if not self.opts.realtime and self.step_start_s is not None:
+            first = slot - slot % self.scn.fleet.slots_per_step
+            end = self.step_start_s + (slot - first + 1) * self.scn.slot_s
+            if not self.link.wait_for(lambda lk: (lk.autopilot_time_s() or 0.0) >= end or self.autopilot_stopped(),
+                                      self.opts.answer_timeout_s, poll_s=0.002):
+                log.warning("agent %d: the vehicle's clock did not reach the end of slot %d", self.uav_id, slot)
+        pos = self.link.position_m
+        if pos is None or self.autopilot_stopped():
+            return
+        lat, lon, _ = pm.ned_to_geodetic(pm.GeoOrigin.from_area(self.scn.area), pos[0], pos[1], 0.0)
+        target = self.planned if self.planned is not None else np.array(pos[:2])
+        self.bus.publish(self.keys.uav(self.uav_id, "pose"), UavPose(
+            slot=slot, uav_id=self.uav_id, x_m=pos[0], y_m=pos[1], alt_m=max(0.0, pos[2]),
+            target_x_m=float(target[0]), target_y_m=float(target[1]), lat_deg=lat, lon_deg=lon))
 
     def autopilot_stopped(self) -> bool:
         return self.autopilot is not None and self.autopilot.bringup.phase is not Phase.FLYING
@@ -440,6 +469,7 @@ class Agent:
             self.mail.done_with(Topic.ALLOC, slot - 1)
             self.mail.done_with(Topic.POLICY, step - 1)
         while slot < min(step * sps, self.meta.slots):  # the rest of a step under way: hover
+            self.report_pose(slot)
             self.serve_slot(slot)
             slot += 1
         while slot < self.meta.slots:
@@ -448,6 +478,9 @@ class Agent:
             if not self.path_step(step):
                 break
             for _ in range(min(sps, self.meta.slots - slot)):
+                self.report_pose(slot)
+                if self.vehicle_held():
+                    return
                 self.serve_slot(slot)
                 slot += 1
             step += 1

@@ -12,6 +12,10 @@ controllers fly exactly the actions' waypoints, flies them slot by slot on the s
 streams their telemetry (to the agents and a ground station) stamped with the simulated time. The
 world itself moves by the kinematics waypoints of the actions, as in `uavmec sim`, so MAVLink in
 the loop changes no result; disagreements (late or rejected setpoints) are counted in Health.
+
+Following real vehicles instead (`--fleet-from-autopilots`, twin.fleet): the agents fly real autopilots
+(ArduPilot SITL or a vehicle) and relay each vehicle's position every slot; the twin places the UAVs
+there, not at the kinematic waypoints, and (lock-step) runs a slot once every vehicle has reported it.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from protocol.messages import (
     RunDone,
     RunMeta,
     SensorSquare,
+    UavPose,
     UrgencyMap,
     WorldSlot,
     pack_array,
@@ -46,6 +51,7 @@ from runtime.bus import Bus
 from runtime.mailbox import Mailbox, Routes
 from runtime.service import ServiceError, ServiceOptions, publish_health, serve_meta
 from twin import world as w
+from twin.fleet import VehicleFleet
 from twin.ledger import QueueLedger
 from twin.mavlink_bridge import TwinMavlink, TwinMavlinkOptions
 
@@ -74,12 +80,14 @@ class Twin:
     """The twin service's state and loop (one instance per run)."""
 
     def __init__(self, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus,
-                 mavlink: TwinMavlinkOptions | None = None) -> None:
+                 mavlink: TwinMavlinkOptions | None = None, follow_vehicles: bool = False) -> None:
         self.scn, self.spec, self.opts, self.bus = scn, spec, opts, bus
         self.n_uavs = scn.fleet.count
         self.keys = bus.keys
         # telemetry: queues for the ledger, power and queue for the flight controllers' telemetry
         routes: Routes = {Topic.ACTION: "step", Topic.TELEMETRY: None}
+        if follow_vehicles:
+            routes[Topic.POSE] = None  # filed by the fleet (twin.fleet), latest per vehicle
         self.mail = Mailbox(bus, routes, self.n_uavs)
         self.mail.on_message = self._on_message
         self.ledger = QueueLedger(self.n_uavs)
@@ -93,7 +101,11 @@ class Twin:
         self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0}
         self.t0 = time.monotonic()
         self.mav: TwinMavlink | None = None
+        self.fleet = VehicleFleet(self.state.uav_xy) if follow_vehicles else None
         if mavlink is not None and mavlink.enabled:
+            if follow_vehicles:
+                raise ServiceError("--fleet-from-autopilots follows real autopilots the agents fly: it cannot run "
+                                   "the twin's simulated flight controllers too (drop --mavlink and --gcs)")
             xy = self.state.uav_xy
             self.mav = TwinMavlink(scn, mavlink, xy, w.altitudes_m(self.static, xy))
             log.info("MAVLink: vehicles %s on %s%s%s", self.mav.ports, self.mav.endpoint.host,
@@ -110,6 +122,10 @@ class Twin:
                 return
             if self.mav is not None:
                 self.mav.on_agent(msg.uav_id, msg.power_w, msg.queue_bits)
+        elif topic == Topic.POSE and isinstance(msg, UavPose) and self.fleet is not None:
+            stale = self.fleet.take(msg)
+            if stale is not None:
+                self.bus.reject(stale, f"pose of uav {msg.uav_id} slot {msg.slot}")
 
     def sim_now_s(self) -> float:
         """Real time: simulated seconds since the run began."""
@@ -135,6 +151,8 @@ class Twin:
         """Health counters; refused MAVLink input also goes into the bus's rejected counts (Health.rejected)."""
         c = {"slot": int(self.state.slot), "skipped_answers": self.skipped, "restored_bits": self.restored_bits,
              "agent_rejoins": self.rejoins}
+        if self.fleet is not None:
+            c["vehicles_held"] = self.fleet.held
         if self.mav is not None:
             c.update(self.mav.counters())
             for kind, n in self.mav.refused().items():
@@ -263,15 +281,13 @@ class Twin:
             actions = self.gather_actions(step, t0 + (slot + 1) * self.slot_period_s)
             self.timing["squares_s"] += tb - ta
             self.timing["actions_wait_s"] += time.monotonic() - tb
-            targets = waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area)
-            if self.mav is not None:
-                self.fly_by_mavlink(targets)
-            self.state = w.move_uavs(self.static, self.state, targets, self.streams, active=self.live)
+            self.move(waypoints(self.state.uav_xy, actions, self.scn.fleet.step_m, self.scn.area))
             # The world does not depend on the queues, so in lock-step the twin runs the whole step and
             # the agents and cloud follow slot by slot; the only feedback, the actions, is awaited above.
             for _ in range(min(sps, self.spec.slots - slot)):
                 if self.opts.realtime:
                     self.sleep_until(t0 + (slot + 1) * self.slot_period_s)
+                self.follow_vehicles(slot)
                 tc = time.monotonic()
                 urgency = self.run_slot(step)
                 if self.mav is not None:
@@ -303,6 +319,34 @@ class Twin:
         publish_health(self.bus, counters)
         return done
 
+    def move(self, targets: np.ndarray) -> None:
+        """The path step's waypoints (K, 2): the flight controllers fly them (MAVLink on) and the UAVs jump (or
+        glide) there, except where the twin follows real vehicles (each slot places them: `follow_vehicles`)."""
+        if self.mav is not None:
+            self.fly_by_mavlink(targets)
+        if self.fleet is None:
+            self.state = w.move_uavs(self.static, self.state, targets, self.streams, active=self.live)
+
+    def follow_vehicles(self, slot: int) -> None:
+        """--fleet-from-autopilots: the UAVs where their vehicles reported being at the end of `slot` (lock-step:
+        once every live vehicle reported it; real time: the latest reports, a vehicle a path step behind holds)."""
+        fleet = self.fleet
+        if fleet is None:
+            return
+        tw = time.monotonic()
+        if self.opts.realtime:
+            fleet.hold_late(slot - self.scn.fleet.slots_per_step, self.live_ids(), "a path step behind")
+        else:
+            def reported() -> bool:
+                self.refresh_live()
+                return not fleet.waiting_for(slot, self.live_ids())
+
+            if not self.mail.wait(reported, self.opts.answer_timeout_s):
+                self.skipped += len(fleet.hold_late(slot, self.live_ids(),
+                                                    f"none within {self.opts.answer_timeout_s:.0f} s"))
+        self.timing["vehicles_wait_s"] = self.timing.get("vehicles_wait_s", 0.0) + time.monotonic() - tw
+        self.state = w.place_uavs(self.static, self.state, fleet.xy.copy(), self.streams, fleet.active(self.live))
+
     def fly_by_mavlink(self, targets: np.ndarray) -> None:
         """The path step's waypoints (K, 2) are what the flight controllers must fly: hold the UAVs whose
         agent is gone, fly those whose agent has no MAVLink link; lock-step: wait for the others' setpoints."""
@@ -315,9 +359,10 @@ class Twin:
 
 
 def serve_twin(scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: Bus,
-               mavlink: TwinMavlinkOptions | None = None) -> RunDone:
-    """Run the twin on an open bus: wait for the run's services, then the whole run."""
-    twin = Twin(scn, spec, opts, bus, mavlink)
+               mavlink: TwinMavlinkOptions | None = None, follow_vehicles: bool = False) -> RunDone:
+    """Run the twin on an open bus: wait for the run's services, then the whole run (`follow_vehicles`: the
+    UAVs where their autopilots report them, twin.fleet)."""
+    twin = Twin(scn, spec, opts, bus, mavlink, follow_vehicles)
     try:
         return _serve(twin, scn, spec, opts, bus)
     finally:
@@ -329,6 +374,8 @@ def _serve(twin: Twin, scn: Scenario, spec: RunSpec, opts: ServiceOptions, bus: 
     keys = bus.keys
     bus.subscribe(keys.uav("*", "action"))
     bus.subscribe(keys.uav("*", "telemetry"))
+    if twin.fleet is not None:
+        bus.subscribe(keys.uav("*", "pose"))
     # The twin holds the world (sensor buffers, positions, random streams) and is not checkpointed:
     # one that restarts cannot resume its run, so it refuses to join one already under way.
     joined = sorted(n for n in bus.present() if n in ("twin", "cloud") or n.startswith("agent-"))

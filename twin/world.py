@@ -97,12 +97,13 @@ def move_uavs(static: WorldStatic, state: WorldState, uav_xy: FloatArray, stream
     xy = np.asarray(uav_xy, dtype=np.float64)
     if static.scenario.fleet.motion == "glide":
         return state._replace(glide=Glide(state.uav_xy, xy, 0, active))
-    return _place(static, state, xy, streams, active)
+    return place_uavs(static, state, xy, streams, active)
 
 
-def _place(static: WorldStatic, state: WorldState, xy: FloatArray, streams: WorldStreams,
-           active: NDArray[np.bool_] | None) -> WorldState:
-    """The UAVs at `xy` from now on: coverage there, pending arrivals of the sensors it takes in."""
+def place_uavs(static: WorldStatic, state: WorldState, xy: FloatArray, streams: WorldStreams,
+               active: NDArray[np.bool_] | None) -> WorldState:
+    """The UAVs at `xy` from now on: coverage there, pending arrivals of the sensors it takes in (also each
+    slot where the twin follows real vehicles, whatever `Fleet.motion` says: twin.fleet)."""
     sensors = sn.leave_coverage(static.field, state.sensors, state.coverage, state.slot)
     cov = sn.cover(static.field, xy, static.scenario.fleet.coverage_radius_m, streams.ties, active)
     sensors, bits = sn.catch_up(static.field, sensors, cov.sensor, state.slot,

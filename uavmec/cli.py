@@ -173,9 +173,12 @@ def cmd_twin(args: argparse.Namespace) -> int:
     scn = scenario_from_args(args)
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
     mavlink = TwinMavlinkOptions(listen=args.mavlink, gcs=args.gcs, key_file=args.mavlink_key)
+    if args.fleet_from_autopilots and mavlink.enabled:
+        raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
+                         "--gcs (the twin's simulated flight controllers)")
     opts, bus = _open_bus(args, "twin")
     with bus:
-        done = serve_twin(scn, spec, opts, bus, mavlink)
+        done = serve_twin(scn, spec, opts, bus, mavlink, follow_vehicles=args.fleet_from_autopilots)
         time.sleep(0.5)  # let the last samples leave before the session closes
     print(f"twin: {done.slots} slots, urgency {done.urgency:.2f}")
     return 0
@@ -257,7 +260,15 @@ def cmd_up(args: argparse.Namespace) -> int:
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
                      mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every,
                      weights_every=args.weights_every, connect_timeout_s=args.connect_timeout)
-    summary = up(scenario_from_args(args), opts)
+    if args.sitl is not None:
+        from uavmec.sitl import up_with_sitl
+
+        if args.gcs is not None:
+            raise ValueError("--gcs streams the twin's simulated vehicles; with --sitl attach the ground station to "
+                             "SITL vehicle k's own TCP port 5762 + 10 k (the console lists them)")
+        summary = up_with_sitl(scenario_from_args(args), opts, args.sitl, args.sitl_speedup)
+    else:
+        summary = up(scenario_from_args(args), opts)
     print(final_line(summary, args.out))  # with what went wrong, if anything
     return 0
 
@@ -399,6 +410,12 @@ def build_parser() -> argparse.ArgumentParser:
     upp.add_argument("--gcs", metavar="udpout:HOST:PORT",
                      help="send every vehicle's MAVLink to a ground station (QGroundControl, MAVProxy)")
     add_mavlink_key_arg(upp)
+    upp.add_argument("--sitl", type=Path, metavar="ARDUCOPTER",
+                     help="fly K ArduCopter SITL vehicles (ArduPilot's build/sitl/bin/arducopter), one per agent, "
+                          "each started at its UAV's start position in OUT/sitl/k and stopped at the end; the twin "
+                          "follows the vehicles' reported positions (twin --fleet-from-autopilots)")
+    upp.add_argument("--sitl-speedup", type=float, default=4.0, metavar="X",
+                     help="with --sitl: SITL's --speedup, simulated seconds per wall second (default 4)")
     upp.add_argument("--record", type=Path, metavar="FILE",
                      help="record the run to this MCAP file (a `uavmec record` child; the run waits for it)")
     upp.set_defaults(func=cmd_up)
@@ -413,6 +430,10 @@ def build_parser() -> argparse.ArgumentParser:
     tw.add_argument("--gcs", metavar="udpout:HOST:PORT",
                     help="send every vehicle's MAVLink to a ground station (implies the flight controllers)")
     add_mavlink_key_arg(tw)
+    tw.add_argument("--fleet-from-autopilots", action="store_true",
+                    help="each UAV is where its agent's autopilot reports it every slot (the agents fly ArduPilot "
+                         "or PX4: `agent --fc tcp:...`), not where the kinematic model puts it; lock-step waits "
+                         "for every vehicle's report of each slot")
     tw.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                     help="also wait for this service's liveliness before the run starts, e.g. recorder (repeatable)")
     tw.add_argument("--map-every", type=int, default=4, metavar="STEPS",

@@ -257,7 +257,7 @@ def _signal_group(c: Child, sig: int) -> None:
 
 
 @contextlib.contextmanager
-def _sigterm_interrupts() -> Iterator[None]:
+def sigterm_interrupts() -> Iterator[None]:
     """SIGTERM ends `up` as Ctrl-C does (KeyboardInterrupt: its children are stopped), main thread only."""
     if threading.current_thread() is not threading.main_thread():
         yield
@@ -332,7 +332,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
 
     Checks its inputs first (`preflight`); SIGTERM stops it as Ctrl-C does, its children with it."""
     preflight(opts)
-    with _sigterm_interrupts():
+    with sigterm_interrupts():
         return _up(scn, opts)
 
 

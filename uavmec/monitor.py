@@ -32,6 +32,8 @@ class RunAssembler:
         self.uavs = uavs
         self.seen_world = np.zeros(slots, dtype=bool)
         self.seen_tel = np.zeros((slots, uavs), dtype=bool)
+        self.gone = np.zeros((slots, uavs), dtype=bool)
+        """agents the twin did not count as live in a slot (WorldSlot.live): none of their telemetry comes."""
         self.processed = np.zeros(uavs, dtype=np.int64)
         self.offloaded = np.zeros(uavs, dtype=np.int64)
         self.fallbacks = 0
@@ -91,6 +93,7 @@ class RunAssembler:
         self.log.uav_x_m[t] = m.uav_x_m
         self.log.uav_y_m[t] = m.uav_y_m
         self.log.gain[t] = m.gain
+        self.gone[t] = np.logical_not(m.live)
         self.seen_world[t] = True
         self.world_at[t] = time.monotonic()
         self.last_slot = max(self.last_slot, t)
@@ -120,8 +123,10 @@ class RunAssembler:
         self.urgency_map = m
 
     def complete(self, every_telemetry: bool = True) -> bool:
-        """Every slot's clock (and every UAV's telemetry: lock-step) arrived, and the twin's books."""
-        return self.done is not None and bool(self.seen_world.all() and (self.seen_tel.all() or not every_telemetry))
+        """Every slot's clock (and, lock-step, the telemetry of every UAV whose agent the twin counted live)
+        arrived, and the twin's books."""
+        heard = self.seen_tel | self.gone
+        return self.done is not None and bool(self.seen_world.all() and (heard.all() or not every_telemetry))
 
     def result(self) -> tuple[RunLog, Books]:
         """The log (cut at the last slot the twin ran) and the books."""

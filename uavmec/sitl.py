@@ -10,8 +10,8 @@ Instance k (`-I k`) serves MAVLink on TCP 5760 + 10 k (SERIAL0, the agent's link
 (SERIAL1, a ground station such as MAVProxy), and listens on every address: connect through 127.0.0.1.
 Its system id is k + 1 (`--sysid`), like the twin's vehicles.
 
-`python -m uavmec.sitl ARDUCOPTER UP-ARGS...` is `uavmec up` with one SITL vehicle per UAV
-(`up_with_sitl`).
+`uavmec up --sitl ARDUCOPTER` is `uavmec up` with one SITL vehicle per UAV (`up_with_sitl`), the twin
+following the vehicles (twin.fleet).
 """
 
 from __future__ import annotations
@@ -199,45 +199,28 @@ class SitlFleet:
 
 def up_with_sitl(scn: Scenario, opts: UpOptions, binary: Path, speedup: float = 4.0,
                  base_port: int = BASE_PORT) -> dict[str, Any]:
-    """`uavmec up` with K ArduCopter SITL vehicles instead of the twin's simulated flight controllers:
-    agent k flies SITL instance k (brought up by the agent: EKF origin, guided, arm, takeoff, path speed;
-    lands at the end). The twin keeps its kinematic picture of the UAVs (vehicles start where the twin's
-    UAVs do and fly its waypoints as trajectories); lock-step runs wait for each vehicle's clock."""
-    from uavmec.launcher import up
+    """`uavmec up --sitl`: K ArduCopter SITL vehicles instead of the twin's simulated flight controllers.
+    Agent k flies SITL instance k (brought up by the agent: EKF origin, guided, arm, takeoff, path speed;
+    lands at the end) and relays its position every slot; the twin places UAV k there
+    (`--fleet-from-autopilots`), so coverage, channels and the books follow the flight. Lock-step runs
+    wait for each vehicle's clock. Every vehicle is stopped by its PID at the end, also on errors and
+    SIGTERM."""
+    from uavmec.launcher import preflight, sigterm_interrupts, up
 
+    if not speedup > 0:
+        raise ValueError(f"--sitl-speedup must be > 0, not {speedup:g}")
+    if not binary.is_file() or not os.access(binary, os.X_OK):
+        raise FileNotFoundError(f"--sitl {binary}: no such executable (ArduPilot's build/sitl/bin/arducopter)")
+    opts = replace(opts, mavlink=False, extra_args={**opts.extra_args, "twin": (
+        *opts.extra_args.get("twin", ()), "--fleet-from-autopilots")})
+    preflight(opts)
     t0 = time.monotonic()
-    with SitlFleet(binary, scn, opts.out, speedup, base_port) as fleet:
+    with sigterm_interrupts(), SitlFleet(binary, scn, opts.out, speedup, base_port) as fleet:
         log.info("SITL: %d vehicles at --speedup %g; ground stations can attach to TCP %s", len(fleet.vehicles),
                  speedup, ", ".join(str(p) for p in fleet.gcs_ports()))
-        summary = up(scn, replace(opts, mavlink=False, agent_args=fleet.agent_args()))
-        alive = [v.instance for v in fleet.vehicles if not v.running()]
+        summary = up(scn, replace(opts, agent_args=fleet.agent_args()))
+        exited = [v.instance for v in fleet.vehicles if not v.running()]
     summary["sitl"] = {"vehicles": len(fleet.vehicles), "speedup": speedup, "binary": str(binary),
-                       "exited_early": alive, "wall_s": round(time.monotonic() - t0, 1)}
+                       "pids": [v.proc.pid for v in fleet.vehicles if v.proc is not None],
+                       "exited_early": exited, "wall_s": round(time.monotonic() - t0, 1)}
     return summary
-
-
-def main(argv: list[str] | None = None) -> int:
-    """python -m uavmec.sitl ARDUCOPTER [--sitl-speedup S] UP-ARGS...: `uavmec up` flying SITL vehicles."""
-    import argparse
-
-    from uavmec.cli import build_parser, scenario_from_args
-    from uavmec.launcher import UpOptions, final_line
-    from uavmec.simulate import options_from_args
-
-    p = argparse.ArgumentParser(prog="python -m uavmec.sitl", description=main.__doc__)
-    p.add_argument("arducopter", type=Path, help="ArduPilot's build/sitl/bin/arducopter")
-    p.add_argument("--sitl-speedup", type=float, default=4.0, help="SITL's --speedup (default 4)")
-    ours, rest = p.parse_known_args(argv)
-    args = build_parser().parse_args(["up", *rest])
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    opts = UpOptions(run=options_from_args(args), out=args.out, run_id=args.run_id or "", connect=tuple(args.connect),
-                     realtime=args.realtime, speed=args.speed, pictures=not args.no_pictures, record=args.record,
-                     answer_timeout_s=args.answer_timeout, checkpoint_every=args.checkpoint_every,
-                     weights_every=args.weights_every)
-    summary = up_with_sitl(scenario_from_args(args), opts, ours.arducopter, ours.sitl_speedup)
-    print(final_line(summary, args.out))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

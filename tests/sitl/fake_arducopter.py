@@ -2,18 +2,26 @@
 without the real binary): the same options (-I, --speedup, --home, --sysid, --base-port, --defaults), TCP
 SERIAL0 on base port + 10 * instance, an autopilot clock at --speedup, an "EKF" that refuses to arm for its
 first 8 s ("PreArm: Need Position Estimate") and takes an origin only before its 4th second, GUIDED,
-NAV_TAKEOFF, position+velocity targets (followed exactly), DO_CHANGE_SPEED, NAV_LAND (then disarmed).
-Stops on SIGTERM. Not a flight model: it checks messages and timing, not tracking.
+NAV_TAKEOFF, position+velocity targets (followed exactly, or off by a steady "wind" of FAKE_ARDUCOPTER_WIND_M
+= "north,east" metres), DO_CHANGE_SPEED, NAV_LAND (then disarmed). Every LOCAL_POSITION_NED it sends is also
+written to telemetry.csv in its working folder (time_boot_ms, north, east, down as sent: float32), so that
+tests can compare what the twin did with what the vehicle reported. FAKE_ARDUCOPTER_MODE_CHANGE = "I:T:MODE":
+instance I switches itself to custom mode MODE T s (of its clock) after its first position target (someone
+else taking control, or a failsafe's LAND). Stops on SIGTERM. Not a flight model: it
+checks messages and timing, not tracking.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import socket
 import sys
 import time
+
+import numpy as np
 
 from protocol import mavlink as pm
 from protocol.mavlink import autopilot as ap
@@ -34,6 +42,14 @@ class Vehicle:
         self.climb_to: float | None = None
         self.vel = (0.0, 0.0)
         self.last_t = 0.0
+        wind = os.environ.get("FAKE_ARDUCOPTER_WIND_M", "0,0").split(",")
+        self.wind = (float(wind[0]), float(wind[1]))
+        self.log = open("telemetry.csv", "w")  # for the process's life
+        self.mode_change: tuple[float, int] | None = None
+        self.first_target_s: float | None = None
+        change = os.environ.get("FAKE_ARDUCOPTER_MODE_CHANGE", "").split(":")
+        if len(change) == 3 and int(change[0]) == sysid - 1:
+            self.mode_change = (float(change[1]), int(change[2]))
 
     def now(self) -> float:
         return (time.monotonic() - self.t0) * self.speedup
@@ -45,6 +61,9 @@ class Vehicle:
         self.ne[1] += self.vel[1] * dt
         if self.climb_to is not None:
             self.alt += max(-5.0 * dt, min(5.0 * dt, self.climb_to - self.alt))
+        if self.mode_change is not None and self.first_target_s is not None \
+                and t >= self.first_target_s + self.mode_change[0]:
+            self.mode, self.vel, self.mode_change = self.mode_change[1], (0.0, 0.0), None
         if self.origin is None and t > ORIGIN_UNTIL_S:
             self.origin = self.home  # the EKF takes its own from GPS
 
@@ -56,6 +75,8 @@ class Vehicle:
     def telemetry(self) -> list[pm.MAVLinkMessage]:
         ms = int(self.now() * 1000)
         n, e, d = self.local()
+        self.log.write(",".join([str(ms), *(repr(float(np.float32(v))) for v in (n, e, d))]) + "\n")
+        self.log.flush()
         return [pm.heartbeat_autopilot(armed=self.armed, guided=self.mode == 4, custom_mode=self.mode,
                                        autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA),
                 pm.local_position_ned(ms, n, e, d, self.vel[0], self.vel[1], 0.0)]
@@ -69,7 +90,9 @@ class Vehicle:
         if t == "SET_POSITION_TARGET_LOCAL_NED" and self.armed and self.mode == 4:
             o = self.origin or self.home
             hn, he, hd = pm.geodetic_to_ned(o, self.home.lat_deg, self.home.lon_deg, self.home.alt_m)
-            self.ne = [m.x - hn, m.y - he]
+            if self.first_target_s is None:
+                self.first_target_s = self.now()
+            self.ne = [m.x - hn + self.wind[0], m.y - he + self.wind[1]]
             self.climb_to = hd - m.z
             ignore_vel = m.type_mask & 0x38 == 0x38
             self.vel = (0.0, 0.0) if ignore_vel else (m.vx, m.vy)

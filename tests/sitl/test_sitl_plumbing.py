@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from agents.autopilot import AutopilotSupervisor, BringUpOptions
@@ -110,24 +113,93 @@ def test_bring_up_and_fly_a_sitl_instance(tmp_path: Path) -> None:
     assert pid is not None and not v.running()  # stopped by its PID
 
 
-def test_up_with_three_sitl_vehicles(tmp_path: Path) -> None:
+def _processes_with(*needles: str) -> list[str]:
+    """Command lines of this machine's processes that contain any of `needles` (arguments joined by spaces)."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if any(n in cmd for n in needles):
+            found.append(f"{d.name}: {cmd}")
+    return found
+
+
+def _telemetry(out: Path, k: int) -> np.ndarray:
+    """The stand-in k's LOCAL_POSITION_NED as sent: (time_boot_ms, north, east, down) rows."""
+    return np.loadtxt(out / "sitl" / str(k) / "telemetry.csv", delimiter=",", ndmin=2)
+
+
+def _up_with_stand_ins(tmp: Path, k: int, slots: int) -> tuple[dict[str, Any], Path, int, str]:
     from uavmec.engine import RunOptions
     from uavmec.launcher import UpOptions
     from uavmec.sitl import up_with_sitl
 
-    scn = Scenario().with_(fleet={"count": 3})
-    out = tmp_path / "run"
+    out, base, run_id = tmp / "run", free_base_port(k), f"sitl-{tmp.name[-24:]}".replace(".", "-")
+    summary = up_with_sitl(Scenario().with_(fleet={"count": k}),
+                           UpOptions(run=RunOptions(slots=slots, policy="random", alloc="lyapunov", learn=False,
+                                                    progress=False), out=out, run_id=run_id, pictures=False,
+                                     answer_timeout_s=60.0, timeout_s=240.0),
+                           fake_binary(tmp), speedup=8, base_port=base)
+    return summary, out, base, run_id
+
+
+def test_up_with_three_sitl_vehicles_the_twin_follows_them(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`up --sitl` with K = 3 stand-ins flying off their targets by a steady 'wind': the twin's UAV positions
+    are, slot by slot, positions the vehicles reported (not the kinematic waypoints); books balanced; no
+    process left."""
+    monkeypatch.setenv("FAKE_ARDUCOPTER_WIND_M", "1.5,-1.0")
     t0 = time.monotonic()
-    summary = up_with_sitl(scn, UpOptions(run=RunOptions(slots=40, policy="random", alloc="lyapunov", learn=False,
-                                                         progress=False), out=out, pictures=False,
-                                          answer_timeout_s=60.0, timeout_s=240.0),
-                           fake_binary(tmp_path), speedup=8, base_port=free_base_port(3))
+    summary, out, base, run_id = _up_with_stand_ins(tmp_path, 3, 40)
     wall = time.monotonic() - t0
     assert summary["sitl"]["vehicles"] == 3 and summary["sitl"]["exited_early"] == []
     written = json.loads((out / "summary.json").read_text())
     assert written["slots"] == 40 and written["books_balanced"] and written["agent_rejoins"] == 0
+    run = np.load(out / "runlog.npz")
+    sps = Scenario().fleet.slots_per_step
     for k in range(3):
         log = (out / "logs" / f"agent-{k}.log").read_text()
         assert "flying guided" in log and "landed and disarmed" in log, log[-2000:]
         assert "Need Position Estimate" in log
-    print(f"up with 3 stand-in SITL vehicles, 40 slots: {wall:.1f} s wall")
+        sent = _telemetry(out, k)
+        rows = []
+        for t in range(40):  # the twin's position of UAV k in slot t is one the vehicle sent, in time order
+            hit = np.flatnonzero((sent[:, 1] == run["uav_x_m"][t, k]) & (sent[:, 2] == run["uav_y_m"][t, k]))
+            assert hit.size, f"UAV {k} slot {t}: twin at {run['uav_x_m'][t, k]}, {run['uav_y_m'][t, k]}, never reported"
+            rows.append(int(hit[-1]))
+        assert rows == sorted(rows)
+        xy = np.column_stack([run["uav_x_m"][:, k], run["uav_y_m"][:, k]])
+        moved = [bool(np.any(xy[s:s + sps] != xy[s])) for s in range(0, 40, sps)]
+        assert sum(moved) >= len(moved) // 2, moved  # the kinematic model jumps once per path step
+        # The step-end error is the distance from the planned waypoint (not from the twin's picture, which
+        # follows the vehicle): the wind's 1.80 m, give or take the stand-in's drift on its last setpoint's
+        # velocity (4 Hz of wall time is 2 s of its clock at --speedup 8).
+        m = re.search(r"'fc_step_error_p50_mm': (\d+)", log)
+        assert m is not None and 1500 <= int(m.group(1)) <= 3500, log[-2000:]
+    twin_log = (out / "logs" / "twin.log").read_text()
+    assert "has not reported" not in twin_log and "'vehicles_wait_s'" in twin_log
+    left = _processes_with(run_id, f"--base-port {base}", f"--base-port {base + 10}", f"--base-port {base + 20}")
+    assert not left, left
+    print(f"up --sitl with 3 stand-in vehicles, 40 slots: {wall:.1f} s wall")
+
+
+def test_a_vehicle_taken_over_holds_and_the_run_goes_on(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Vehicle 1 leaves GUIDED by itself (a ground station taking control, a failsafe's LAND): its agent
+    stops, logs why once and leaves like a crashed agent; its UAV holds and covers nothing; the run ends with
+    the books balanced."""
+    monkeypatch.setenv("FAKE_ARDUCOPTER_MODE_CHANGE", "1:5:9")  # LAND 5 s into its flight (10 slots)
+    _, out, base, run_id = _up_with_stand_ins(tmp_path, 2, 60)
+    written = json.loads((out / "summary.json").read_text())
+    assert written["slots"] == 60 and written["books_balanced"]
+    log = (out / "logs" / "agent-1.log").read_text()
+    assert log.count("leaves the run like a crashed agent") == 1 and "mode" in log, log[-2000:]
+    twin_log = (out / "logs" / "twin.log").read_text()
+    assert twin_log.count("agent 1 is gone") == 1, twin_log[-2000:]
+    run = np.load(out / "runlog.npz")
+    x, y, bits = run["uav_x_m"], run["uav_y_m"], run["collected_bits"]
+    assert (x[-30:, 1] == x[-1, 1]).all() and (y[-30:, 1] == y[-1, 1]).all()  # held where it was last seen
+    assert bits[-30:, 1].sum() == 0 and bits[:, 0].sum() > 0 and len(set(x[-30:, 0])) > 1  # the other flies on
+    assert not _processes_with(run_id, f"--base-port {base}", f"--base-port {base + 10}")
