@@ -396,7 +396,8 @@ class Agent:
             if self.step_errors_m:
                 e = np.array(self.step_errors_m)
                 c.update({"fc_step_errors": len(e), "fc_step_error_p50_mm": round(1000 * float(np.median(e))),
-                          "fc_step_error_p95_mm": round(1000 * float(np.percentile(e, 95)))})
+                          "fc_step_error_p95_mm": round(1000 * float(np.percentile(e, 95))),
+                          "fc_step_error_max_mm": round(1000 * float(e.max()))})
         return c
 
     # -- one slot --------------------------------------------------------------------------------

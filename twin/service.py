@@ -345,6 +345,9 @@ class Twin:
                 self.skipped += len(fleet.hold_late(slot, self.live_ids(),
                                                     f"none within {self.opts.answer_timeout_s:.0f} s"))
         self.timing["vehicles_wait_s"] = self.timing.get("vehicles_wait_s", 0.0) + time.monotonic() - tw
+        if slot == 0:
+            log.info("first slot: %d of %d vehicles reported where they are", int(fleet.active(self.live).sum()),
+                     self.n_uavs)
         self.state = w.place_uavs(self.static, self.state, fleet.xy.copy(), self.streams, fleet.active(self.live))
 
     def fly_by_mavlink(self, targets: np.ndarray) -> None:

@@ -12,7 +12,13 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
+import signal
+import socket
+import subprocess
+import threading
 import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -142,9 +148,85 @@ def test_one_vehicle_armed_and_flown_through_20_path_steps(tmp_path: Path) -> No
     assert not vehicle.running()
 
 
+class GroundStation:
+    """MAVProxy, headless, attached to SITL instance 0's SERIAL1 (TCP 5762) once it listens; its telemetry log
+    says what a ground station saw. Stopped by its PID."""
+
+    def __init__(self, folder: Path, port: int = 5762) -> None:
+        self.folder, self.port = folder, port
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._attach, daemon=True)
+
+    def _attach(self) -> None:
+        exe = shutil.which("mavproxy.py")
+        assert exe is not None
+        while not self.stop.is_set():
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", self.port)) == 0:
+                    break
+            time.sleep(0.2)
+        else:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.proc = subprocess.Popen([exe, f"--master=tcp:127.0.0.1:{self.port}", "--non-interactive",
+                                      "--logfile", str(self.folder / "gcs.tlog")], cwd=self.folder,
+                                     stdin=subprocess.DEVNULL, stdout=(self.folder / "mavproxy.log").open("wb"),
+                                     stderr=subprocess.STDOUT)
+
+    def __enter__(self) -> GroundStation:
+        if shutil.which("mavproxy.py") is None:
+            pytest.fail("-m sitl attaches MAVProxy as a ground station: pip install --no-deps mavproxy pyserial "
+                        "lxml fastcrc", pytrace=False)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(10)
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+    def saw(self) -> tuple[int, int]:
+        """(HEARTBEATs of vehicle 1 armed in GUIDED, GLOBAL_POSITION_INTs of vehicle 1) in its log."""
+        from pymavlink import mavutil
+
+        log = self.folder / "gcs.tlog"
+        if not log.is_file():
+            return 0, 0
+        m = mavutil.mavlink_connection(str(log))
+        guided = positions = 0
+        while (msg := m.recv_match(type=["HEARTBEAT", "GLOBAL_POSITION_INT"])) is not None:
+            if msg.get_srcSystem() != 1:
+                continue
+            if msg.get_type() == "HEARTBEAT":
+                guided += msg.custom_mode == 4 and bool(msg.base_mode & 128)
+            else:
+                positions += 1
+        return guided, positions
+
+
+def _log_time(line: str) -> float:
+    """The wall time (Unix seconds) of a service log line ("2026-12-16 21:44:01,123 name LEVEL ...")."""
+    return datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp()
+
+
+def _first(log: str, needle: str) -> str:
+    line = next((ln for ln in log.splitlines() if needle in ln), None)
+    assert line is not None, f"no {needle!r} in:\n{log[-3000:]}"
+    return line
+
+
 def test_three_vehicles_fly_a_200_slot_run(tmp_path: Path) -> None:
-    """K = 3 SITL vehicles through `up` (python -m uavmec.sitl), lock-step on their clocks: books balanced,
-    every vehicle flying then landed, no failsafe, each agent's step-end error p95 <= 3 m."""
+    """K = 3 SITL vehicles through `up --sitl` (the twin follows them), lock-step on their clocks: books
+    balanced, every vehicle flying then landed, no failsafe or held vehicle, each agent's step-end error
+    p95 <= 3 m, MAVProxy attached as a ground station; prints the error distribution and the time from `up`
+    to the first slot with its EKF warm-up."""
     import json
     import re
 
@@ -155,18 +237,36 @@ def test_three_vehicles_fly_a_200_slot_run(tmp_path: Path) -> None:
     binary = _binary()
     speedup = float(os.environ.get("UAVMEC_SITL_SPEEDUP", "4"))
     out = tmp_path / "run"
-    t0 = time.monotonic()
-    up_with_sitl(Scenario().with_(fleet={"count": 3}),
-                 UpOptions(run=RunOptions(slots=200, policy="random", learn=False, progress=False), out=out,
-                           pictures=False, timeout_s=900.0), binary, speedup)
+    t0 = time.time()
+    with GroundStation(tmp_path / "gcs") as gcs:
+        result = up_with_sitl(Scenario().with_(fleet={"count": 3}),
+                              UpOptions(run=RunOptions(slots=200, policy="random", learn=False, progress=False),
+                                        out=out, run_id=f"sitl-{os.getpid()}", pictures=False, timeout_s=900.0),
+                              binary, speedup)
+    wall = time.time() - t0
     summary = json.loads((out / "summary.json").read_text())
-    print(f"\nK = 3 SITL at --speedup {speedup:g}: 200 slots in {time.monotonic() - t0:.0f} s wall")
+    twin = (out / "logs" / "twin.log").read_text()
+    first_slot_s = _log_time(_first(twin, "first slot:")) - t0
+    print(f"\nK = 3 SITL at --speedup {speedup:g}: 200 slots in {wall:.0f} s wall; up -> first slot "
+          f"{first_slot_s:.1f} s")
     assert summary["slots"] == 200 and summary["books_balanced"] and summary["agent_rejoins"] == 0
+    assert result["sitl"]["exited_early"] == [] and "has not reported" not in twin and "is gone" not in twin
+    all_p95 = []
     for k in range(3):
         log = (out / "logs" / f"agent-{k}.log").read_text()
         assert "landed and disarmed" in log and "leaves the run" not in log, log[-3000:]
-        m = re.search(r"'fc_step_error_p50_mm': (\d+), 'fc_step_error_p95_mm': (\d+)", log)
+        assert "failsafe" not in log.lower(), log[-3000:]
+        hb, armed = _log_time(_first(log, "autopilot, mode")), _log_time(_first(log, "armed in guided after"))
+        flying = _log_time(_first(log, "flying guided at"))
+        m = re.search(r"'fc_step_errors': (\d+), 'fc_step_error_p50_mm': (\d+), 'fc_step_error_p95_mm': (\d+), "
+                      r"'fc_step_error_max_mm': (\d+)", log)
         assert m is not None, log[-3000:]
-        p50, p95 = int(m.group(1)) / 1000, int(m.group(2)) / 1000
-        print(f"agent {k}: step-end error median {p50:.2f} m, p95 {p95:.2f} m")
-        assert p95 <= P95_TARGET_M
+        n, p50, p95, mx = int(m.group(1)), int(m.group(2)) / 1000, int(m.group(3)) / 1000, int(m.group(4)) / 1000
+        all_p95.append(p95)
+        print(f"agent {k}: up -> first heartbeat {hb - t0:.1f} s, EKF warm-up (heartbeat -> armed in guided) "
+              f"{armed - hb:.1f} s, takeoff {flying - armed:.1f} s; step-end error over {n} steps: median {p50:.2f} m, "
+              f"p95 {p95:.2f} m, max {mx:.2f} m")
+    guided, positions = gcs.saw()
+    print(f"MAVProxy on instance 0's SERIAL1: {guided} heartbeats armed in GUIDED, {positions} GLOBAL_POSITION_INT")
+    assert guided > 0 and positions > 0
+    assert max(all_p95) <= P95_TARGET_M
