@@ -112,6 +112,9 @@ def _vector(name: str, value: ArrayLike, k: int | None = None) -> FloatArray:
         raise ValueError(f"{name} is empty: need at least one UAV")
     if k is not None and arr.shape[0] != k:
         raise ValueError(f"{name} has shape {arr.shape}, expected ({k},) like queue_bits")
+    lo, hi = arr.min(), arr.max()
+    if lo >= 0 and hi < math.inf:  # finite and non-negative (a NaN fails both tests)
+        return arr
     bad = ~np.isfinite(arr)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -159,20 +162,26 @@ class _P3B(NamedTuple):
     """V w: price of a watt, bits^2/W."""
     p_max: float
     eps: float
+    ratio: FloatArray
+    """A/lam - 1/b, W per unit share: P3-C's unclipped power per share (inf where lam = 0)."""
+    served: NDArray[np.bool_]
+    """A > 0 and b > 0: the UAVs P3-C gives any power."""
 
 
 def _coefficients(q: FloatArray, g: FloatArray, v: float, w: FloatArray, radio: Radio,
                   slot_s: float) -> _P3B:
-    """The P3-B coefficients; raises ValueError if they overflow float64."""
+    """The P3-B coefficients; raises ValueError if they overflow float64 (callers hold
+    np.errstate(all="ignore"))."""
     bw = radio.bandwidth_hz
-    with np.errstate(over="ignore"):
-        A = q * (bw * slot_s / _LN2)
-        b = g / (radio.noise_w_per_hz * bw)
-        lam = v * w
-        top = b * radio.p_max_w / radio.bw_floor
-    if not (np.isfinite(A).all() and np.isfinite(top).all() and np.isfinite(lam).all()):
+    A = q * (bw * slot_s / _LN2)
+    b = g / (radio.noise_w_per_hz * bw)
+    lam = v * w
+    top = b * radio.p_max_w / radio.bw_floor
+    # all >= 0, so each is finite if its largest entry is (a NaN max is not finite either)
+    if not (math.isfinite(A.max()) and math.isfinite(top.max()) and math.isfinite(lam.max())):
         raise ValueError("queue_bits, gain, V or weights too large: the P2-B coefficients overflow float64")
-    return _P3B(A, b, lam, radio.p_max_w, radio.bw_floor)
+    # P3-C's slope and support are fixed for the slot: computed once, not in every `_power`
+    return _P3B(A, b, lam, radio.p_max_w, radio.bw_floor, A / lam - 1.0 / b, (A > 0) & (b > 0))
 
 
 def _p3b_terms(a: FloatArray, p: FloatArray, pr: _P3B) -> FloatArray:
@@ -193,9 +202,8 @@ def _frequency(q: FloatArray, v: float, w: FloatArray, compute: Compute, slot_s:
 
 
 def _power(a: FloatArray, pr: _P3B) -> FloatArray:
-    ratio = pr.A / pr.lam - 1.0 / pr.b  # inf where lam = 0 (free power): P_max
-    p = np.minimum(np.maximum(a * ratio, 0.0), pr.p_max)
-    return np.where((pr.A > 0) & (pr.b > 0), p, 0.0)
+    p = np.minimum(np.maximum(a * pr.ratio, 0.0), pr.p_max)  # ratio = inf where lam = 0 (free power): P_max
+    return np.where(pr.served, p, 0.0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -207,9 +215,12 @@ def _psi_u(u: FloatArray) -> FloatArray:
     """u + exp(-u) - 1 for u >= 0 (inf at inf), accurate to rounding also for small u."""
     # Taylor series u^2/2! - u^3/3! + ... - u^9/9! below 0.05 (truncation < 1e-16 relative), where
     # u + expm1(-u) would cancel.
+    near = u < 0.05
+    if not near.any():  # the usual case: skip the series' 16 array operations
+        return u + np.expm1(-u)
     series = u * u * (1 / 2 - u * (1 / 6 - u * (1 / 24 - u * (1 / 120 - u * (
         1 / 720 - u * (1 / 5040 - u * (1 / 40320 - u / 362880)))))))
-    return np.where(u < 0.05, series, u + np.expm1(-u))
+    return np.where(near, series, u + np.expm1(-u))
 
 
 def _u_of_m(m: FloatArray) -> FloatArray:
@@ -220,8 +231,8 @@ def _u_of_m(m: FloatArray) -> FloatArray:
     and digits are lost (relative error about 1e-16/m), so there u is refined by Halley steps from
     the inverse series s + s^2/6 + s^3/36, s = sqrt(2m), on the series-accurate psi.
     """
-    t = m + 1.0
-    u: FloatArray = t + lambertw(-np.exp(-t)).real
+    neg_t = -1.0 - m  # exactly -(m + 1), and W - neg_t exactly (m + 1) + W
+    u: FloatArray = lambertw(-np.exp(neg_t)).real - neg_t
     small = m < _M_SMALL
     if small.any():
         ms = np.maximum(m[small], _M_TINY)
@@ -295,6 +306,16 @@ def _midpoint(lo: float, hi: float) -> float:
     return math.sqrt(lo * hi) if hi > 4.0 * lo else 0.5 * (lo + hi)
 
 
+def _median(x: FloatArray) -> float:
+    """np.median of a finite 1-D array, bit for bit (the middle value, or the mean of the middle two),
+    at a fraction of its cost on K-sized arrays."""
+    n = x.shape[0]
+    srt = np.sort(x)
+    if n % 2:
+        return float(srt[n // 2])
+    return float(np.mean(srt[n // 2 - 1:n // 2 + 1]))
+
+
 def _newton(pc: _Piece, eps: float, budget: float, lo: float, hi: float, mu0: float,
             control: Lyapunov) -> tuple[FloatArray, float]:
     """Root of sum_k a_k(mu) = budget on (lo, hi), where the sum is continuous and non-increasing.
@@ -305,7 +326,7 @@ def _newton(pc: _Piece, eps: float, budget: float, lo: float, hi: float, mu0: fl
     """
     if not lo < mu0 < hi:
         # Cold start: the median over the UAVs of the mu at which each would get budget/n.
-        mu0 = float(np.median(pc.A * _psi_u(np.log1p(pc.c * (pc.A.shape[0] / budget)))))
+        mu0 = _median(pc.A * _psi_u(np.log1p(pc.c * (pc.A.shape[0] / budget))))
         if not lo < mu0 < hi:
             mu0 = _midpoint(lo, hi)
     mu = mu0
@@ -331,22 +352,24 @@ def _newton(pc: _Piece, eps: float, budget: float, lo: float, hi: float, mu0: fl
     return a, mu
 
 
-def _dual_share(pc: _Piece, k: int, eps: float, mu0: float, control: Lyapunov) -> tuple[FloatArray, float]:
+def _dual_share(pc: _Piece, k: int, eps: float, mu0: float,
+                control: Lyapunov) -> tuple[FloatArray, float, FloatArray | None]:
     """Exact dual solve of the bandwidth split among the UAVs in `pc` (MODEL.md §1.11).
 
     Maximises D(mu) = -mu + sum_k g_k(mu) over mu in [0, mu_hi], i.e. finds sum_k a_k(mu) = 1.
-    Returns the shares, shape (K,) (the UAVs outside `pc` at eps), and mu.
+    Returns the shares, shape (K,) (the UAVs outside `pc` at eps), mu, and where the search ended on a
+    Newton step the response of `pc` at mu before rescaling (`_response`), else None.
     """
     n = pc.idx.shape[0]
     out = np.full(k, eps)
     budget = 1.0 - eps * (k - n)
     if float(n) <= budget:  # mu = 0 is already feasible: a = 1 (only K = 1)
         out[pc.idx] = 1.0
-        return out, 0.0
+        return out, 0.0, None
     # mu_hi = max_k A_k psi(c_k/eps) puts every UAV at the floor (MODEL.md §1.11); all jumps lie below.
     mu_hi = float(np.max(pc.A * _psi_u(np.log1p(pc.c / eps))))
     if n * eps >= budget:  # K eps_bw = 1: no room above the floor; mu_hi is a dual optimum
-        return out, mu_hi
+        return out, mu_hi, None
     lo, hi = 0.0, mu_hi
     if pc.s is not None and pc.left is not None:
         jumps = np.unique(pc.s[np.isfinite(pc.s) & (pc.left > eps)])
@@ -370,21 +393,32 @@ def _dual_share(pc: _Piece, k: int, eps: float, mu0: float, control: Lyapunov) -
                     # what is left, by interpolation between the two sides of the jump.
                     t = (budget - s_r) / (s_l - s_r)
                     out[pc.idx] = _rescale(a_r + t * (a_l - a_r), eps, budget)
-                    return out, hi
+                    return out, hi, None
     a, mu = _newton(pc, eps, budget, lo, hi, mu0, control)
     out[pc.idx] = _rescale(a, eps, budget)
-    return out, mu
+    return out, mu, a
 
 
-def _share_for_power(p: FloatArray, pr: _P3B, mu0: float, control: Lyapunov) -> tuple[FloatArray, float]:
-    """P3-D: shares for fixed powers (each h_k(a; mu) is strictly convex in a: no jumps)."""
+class _Seen(NamedTuple):
+    """A response already computed: `a` = `_response(mu, piece)` at the mu it was returned with."""
+
+    piece: _Piece
+    a: FloatArray
+
+
+def _share_for_power(p: FloatArray, pr: _P3B, mu0: float,
+                     control: Lyapunov) -> tuple[FloatArray, float, _Seen | None]:
+    """P3-D: shares for fixed powers (each h_k(a; mu) is strictly convex in a: no jumps), mu, and the
+    response the search ended on (None if it ended otherwise)."""
     c = pr.b * p
     act = (pr.A > 0) & (c > 0)
     k = pr.A.shape[0]
     if not act.any():
-        return np.full(k, 1.0 / k), 0.0
+        return np.full(k, 1.0 / k), 0.0, None
     idx = np.flatnonzero(act)
-    return _dual_share(_Piece(idx, pr.A[idx], c[idx], None, None), k, pr.eps, mu0, control)
+    pc = _Piece(idx, pr.A[idx], c[idx], None, None)
+    out, mu, a = _dual_share(pc, k, pr.eps, mu0, control)
+    return out, mu, None if a is None else _Seen(pc, a)
 
 
 def _joint_piece(pr: _P3B) -> _Piece | None:
@@ -407,16 +441,26 @@ def _joint_piece(pr: _P3B) -> _Piece | None:
     return _Piece(idx, A, c, A * _psi_u(lt), left)
 
 
-def _dual_value(mu: float, pr: _P3B, pc: _Piece | None) -> float:
+def _dual_value(mu: float, pr: _P3B, pc: _Piece | None, seen: _Seen | None = None) -> float:
     """D(mu) = -mu + sum_k min_{a in [eps,1], p in [0,P_max]} (F_k(a, p) + mu a), bits^2.
 
-    A lower bound on the P3-B optimum for every mu >= 0 (weak duality), equal to it at mu*.
+    A lower bound on the P3-B optimum for every mu >= 0 (weak duality), equal to it at mu*. `seen`: a
+    P3-D response at this mu; where P3-D's powers were P_max for the same UAVs (the usual case), the
+    joint response is that one with the jumps applied, and is not computed again.
     """
     k = pr.A.shape[0]
     a = np.full(k, pr.eps)
     if pc is not None:
-        a[pc.idx] = _response(mu, pc, pr.eps)[0]
+        if seen is not None and pc.s is not None and _same_piece(seen.piece, pc):
+            a[pc.idx] = np.where(pc.s > mu, seen.a, pr.eps)  # as `_response` applies the jumps
+        else:
+            a[pc.idx] = _response(mu, pc, pr.eps)[0]
     return float(-mu + np.sum(_p3b_terms(a, _power(a, pr), pr) + mu * a))
+
+
+def _same_piece(a: _Piece, b: _Piece) -> bool:
+    """The same UAVs with the same SNR per share (so the same A too): the same responses."""
+    return a.idx.shape == b.idx.shape and bool((a.idx == b.idx).all()) and bool((a.c == b.c).all())
 
 
 def _solve_p3b(pr: _P3B, control: Lyapunov) -> tuple[FloatArray, FloatArray, float, int]:
@@ -443,12 +487,12 @@ def _solve_p3b(pr: _P3B, control: Lyapunov) -> tuple[FloatArray, FloatArray, flo
     certified = False
     rounds = 0
     for rounds in range(1, control.alternation_rounds + 1):  # noqa: B007 - rounds is reported
-        a_new, mu = _share_for_power(p, pr, mu, control)
+        a_new, mu, seen = _share_for_power(p, pr, mu, control)
         p = _power(a_new, pr)
         obj = float(np.sum(_p3b_terms(a_new, p, pr)))
         step = float(np.max(np.abs(a_new - a)))
         a = a_new
-        gap = obj - _dual_value(mu, pr, pc)
+        gap = obj - _dual_value(mu, pr, pc, seen)
         certified = gap <= _GAP_RTOL * abs(obj)
         gain = prev - obj
         # Flat: the round gained almost nothing, or less than half of the gap it had left (the
@@ -459,7 +503,7 @@ def _solve_p3b(pr: _P3B, control: Lyapunov) -> tuple[FloatArray, FloatArray, flo
         prev, prev_gap = obj, gap
     if certified:
         return a, p, mu, rounds
-    a_j, mu_j = _dual_share(pc, k, pr.eps, mu, control)
+    a_j, mu_j, _ = _dual_share(pc, k, pr.eps, mu, control)
     p_j = _power(a_j, pr)
     # mu_j is the joint dual optimum, so it is reported either way; of the two primal points the
     # better is kept (they differ by rounding once the alternation has converged).
@@ -512,7 +556,8 @@ def optimal_share(p_w: ArrayLike, queue_bits: ArrayLike, gain: ArrayLike, *, rad
     q, g, _, w = _check_inputs(queue_bits, gain, 0.0, None, radio, slot_s)
     p = _vector("p_w", p_w, q.shape[0])
     with np.errstate(all="ignore"):
-        return _share_for_power(p, _coefficients(q, g, 0.0, w, radio, slot_s), 0.0, control)
+        a, mu, _ = _share_for_power(p, _coefficients(q, g, 0.0, w, radio, slot_s), 0.0, control)
+    return a, mu
 
 
 def p2b_objective(
