@@ -8,13 +8,9 @@ from typing import Any
 from cloud.network import configure_torch
 from core.config import Scenario, save_scenario
 from twin.world import urgency_grid
-from uavmec.engine import RunOptions, RunResult, run
+from uavmec.engine import RunResult, run
+from uavmec.options import RunOptions, options_from_args
 from uavmec.runlog import run_identity, summarize, write_outputs
-
-
-def options_from_args(args: argparse.Namespace) -> RunOptions:
-    return RunOptions(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval,
-                      load_model=args.load_model, save_model=args.save_model, progress=not args.quiet)
 
 
 def run_meta(scn: Scenario, opts: RunOptions, result: RunResult) -> dict[str, Any]:
