@@ -169,13 +169,13 @@ def cmd_twin(args: argparse.Namespace) -> int:
     from twin.service import RunSpec, serve_twin
 
     _sim_only_refused(args.policy)
+    if args.fleet_from_autopilots and (args.mavlink or args.gcs):
+        raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
+                         "--gcs (the twin's simulated flight controllers)")
     _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
     mavlink = TwinMavlinkOptions(listen=args.mavlink, gcs=args.gcs, key_file=args.mavlink_key)
-    if args.fleet_from_autopilots and mavlink.enabled:
-        raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
-                         "--gcs (the twin's simulated flight controllers)")
     opts, bus = _open_bus(args, "twin")
     with bus:
         done = serve_twin(scn, spec, opts, bus, mavlink, follow_vehicles=args.fleet_from_autopilots)
@@ -245,6 +245,11 @@ def cmd_up(args: argparse.Namespace) -> int:
     _sim_only_refused(args.policy)
     from uavmec.preflight import check_up
 
+    if args.sitl is not None:
+        from uavmec.sitl import check_sitl
+
+        check_sitl(args.sitl, args.sitl_speedup, gcs=args.gcs)
+
     check_up(load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key, gcs=args.gcs,
              record=args.record, out=args.out, connect=args.connect, connect_timeout_s=args.connect_timeout)
     from cloud.network import configure_torch
@@ -263,9 +268,6 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.sitl is not None:
         from uavmec.sitl import up_with_sitl
 
-        if args.gcs is not None:
-            raise ValueError("--gcs streams the twin's simulated vehicles; with --sitl attach the ground station to "
-                             "SITL vehicle k's own TCP port 5762 + 10 k (the console lists them)")
         summary = up_with_sitl(scenario_from_args(args), opts, args.sitl, args.sitl_speedup)
     else:
         summary = up(scenario_from_args(args), opts)

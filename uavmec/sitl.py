@@ -197,6 +197,17 @@ class SitlFleet:
         self.stop()
 
 
+def check_sitl(binary: Path, speedup: float, gcs: str | None = None) -> None:
+    """`up --sitl`'s arguments, before anything starts: one line saying what to fix."""
+    if not speedup > 0:
+        raise ValueError(f"--sitl-speedup must be > 0, not {speedup:g}")
+    if not binary.is_file() or not os.access(binary, os.X_OK):
+        raise FileNotFoundError(f"--sitl {binary}: no such executable (ArduPilot's build/sitl/bin/arducopter)")
+    if gcs is not None:
+        raise ValueError("--gcs streams the twin's simulated vehicles; with --sitl attach the ground station to SITL "
+                         "vehicle k's own TCP port 5762 + 10 k (the console lists them)")
+
+
 def up_with_sitl(scn: Scenario, opts: UpOptions, binary: Path, speedup: float = 4.0,
                  base_port: int = BASE_PORT) -> dict[str, Any]:
     """`uavmec up --sitl`: K ArduCopter SITL vehicles instead of the twin's simulated flight controllers.
@@ -207,10 +218,7 @@ def up_with_sitl(scn: Scenario, opts: UpOptions, binary: Path, speedup: float = 
     SIGTERM."""
     from uavmec.launcher import preflight, sigterm_interrupts, up
 
-    if not speedup > 0:
-        raise ValueError(f"--sitl-speedup must be > 0, not {speedup:g}")
-    if not binary.is_file() or not os.access(binary, os.X_OK):
-        raise FileNotFoundError(f"--sitl {binary}: no such executable (ArduPilot's build/sitl/bin/arducopter)")
+    check_sitl(binary, speedup, opts.gcs)
     opts = replace(opts, mavlink=False, extra_args={**opts.extra_args, "twin": (
         *opts.extra_args.get("twin", ()), "--fleet-from-autopilots")})
     preflight(opts)

@@ -203,3 +203,20 @@ def test_a_vehicle_taken_over_holds_and_the_run_goes_on(tmp_path: Path, monkeypa
     assert (x[-30:, 1] == x[-1, 1]).all() and (y[-30:, 1] == y[-1, 1]).all()  # held where it was last seen
     assert bits[-30:, 1].sum() == 0 and bits[:, 0].sum() > 0 and len(set(x[-30:, 0])) > 1  # the other flies on
     assert not _processes_with(run_id, f"--base-port {base}", f"--base-port {base + 10}")
+
+
+@pytest.mark.parametrize(("argv", "says"), [
+    (["up", "--sitl", "/nonexistent/arducopter"], "--sitl /nonexistent/arducopter: no such executable"),
+    (["up", "--sitl", "ARDUCOPTER", "--sitl-speedup", "0"], "--sitl-speedup must be > 0"),
+    (["up", "--sitl", "ARDUCOPTER", "--gcs", "udpout:127.0.0.1:14550"], "attach the ground station to SITL"),
+    (["twin", "--fleet-from-autopilots", "--gcs", "udpout:127.0.0.1:14550"], "drop --mavlink and --gcs"),
+])
+def test_bad_sitl_arguments_are_one_line(tmp_path: Path, argv: list[str], says: str,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from uavmec.cli import main
+
+    argv = [str(fake_binary(tmp_path)) if a == "ARDUCOPTER" else a for a in argv]
+    assert main([*argv, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "run").exists()
