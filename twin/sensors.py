@@ -10,7 +10,7 @@ from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import poisson
+from scipy.special import pdtrc
 
 from core.arrays import FloatArray, IntArray
 from core.config import Scenario
@@ -75,8 +75,16 @@ class Coverage(NamedTuple):
     """indices of covered sensors, shape (n,), ascending."""
     uav: IntArray
     """the nearest UAV of each covered sensor, shape (n,)."""
-    uncovered: IntArray
-    """indices of the other sensors, shape (L - n,)."""
+    n_sensors: int
+    """L, the number of sensors."""
+
+    @property
+    def uncovered(self) -> IntArray:
+        """indices of the other sensors, shape (L - n,), ascending (computed on demand: only a flush reads
+        them, and gliding UAVs recompute coverage every slot)."""
+        free = np.ones(self.n_sensors, dtype=bool)
+        free[self.sensor] = False
+        return np.flatnonzero(free).astype(np.int64)
 
 
 def make_field(scn: Scenario, rng: np.random.Generator) -> SensorField:
@@ -106,7 +114,10 @@ def _cap_is_inert(cap_bits: int, peak_rate_bits: float) -> bool:
     Poisson(n lam) draw in distribution up to that probability (7e-222 at the paper's values)."""
     if peak_rate_bits == 0:
         return True
-    return float(poisson.logsf(cap_bits, peak_rate_bits)) < -30.0 * np.log(10.0)
+    # log P(X > A_max) by the survival function itself (what scipy.stats.poisson.logsf computes; importing
+    # scipy.stats cost the twin's start about 2 s)
+    with np.errstate(divide="ignore"):
+        return float(np.log(pdtrc(cap_bits, peak_rate_bits))) < -30.0 * np.log(10.0)
 
 
 def empty_state(field: SensorField) -> SensorState:
@@ -158,32 +169,26 @@ def cover(field: SensorField, uav_xy: FloatArray, radius_m: float, rng: np.rando
     owner[idx[win]] = uav[win]
     covered = owner >= 0
     sensor = np.flatnonzero(covered).astype(np.int64)
-    return Coverage(sensor, owner[sensor], np.flatnonzero(~covered).astype(np.int64))
+    return Coverage(sensor, owner[sensor], n)
 
 
 class Candidates(NamedTuple):
     """The (sensor, UAV) pairs that may be in coverage while each UAV flies a straight segment (a gliding
-    path step): found once per step, then tested every slot (`cover_among`). A pair within reach from both
-    ends of its segment is inside all along it (distance to a point is convex along a segment); only the
-    others are tested slot by slot, and only sensors with pairs of two UAVs can be contested."""
+    path step): found once per step (the pairs within reach of the segment), then tested at each of its
+    slots (`plan_cover`); only sensors with pairs of two UAVs can be contested."""
 
     point: IntArray
-    """sensor of each pair, ascending (pairs of one sensor adjacent)."""
+    """sensor of each pair, ascending (pairs of one sensor adjacent, by UAV)."""
     uav: IntArray
-    always: NDArray[np.bool_]
-    """the pair is inside at every position of the segment (with a margin far above rounding)."""
-    test: IntArray
-    """the pairs tested each slot (neither always inside nor out of reach of the segment)."""
-    test_uav: IntArray
     x_m: FloatArray
-    """sensor x of each pair to test."""
+    """sensor x of each pair."""
     y_m: FloatArray
     multi: IntArray
     """the pairs of sensors that two or more UAVs may reach (ascending)."""
-    multi_first: IntArray
-    """start of each sensor's run within `multi`."""
     multi_group: IntArray
-    """run of each entry of `multi`."""
+    """the sensor (run) of each entry of `multi`, 0 .. G-1."""
+    multi_rank: IntArray
+    """the place of each entry of `multi` within its sensor's run (0 .. m-1, m the longest run)."""
 
 
 def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m: float,
@@ -197,29 +202,27 @@ def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m:
     if active is not None:
         keep = np.asarray(active, dtype=bool)[uav]
         point, uav = point[keep], uav[keep]
-    order = np.argsort(point, kind="stable")
-    point, uav = point[order], uav[order]
-    x, y = field.x_m[point], field.y_m[point]
-    ax, ay = start[uav, 0], start[uav, 1]
-    dx, dy = end[uav, 0] - ax, end[uav, 1] - ay
+    x, y = field.x_m.take(point), field.y_m.take(point)
+    ax, ay = start[:, 0].take(uav), start[:, 1].take(uav)  # 1-D takes: far cheaper than start[uav, 0]
+    dx, dy = (end[:, 0] - start[:, 0]).take(uav), (end[:, 1] - start[:, 1]).take(uav)
     ex, ey = x - ax, y - ay
-    r2, margin = radius_m * radius_m, 1e-6 * radius_m * radius_m
-    always = (ex * ex + ey * ey <= r2 - margin) & ((ex - dx) ** 2 + (ey - dy) ** 2 <= r2 - margin)
     seg2 = dx * dx + dy * dy
     t = np.clip(np.divide(ex * dx + ey * dy, seg2, out=np.zeros_like(seg2), where=seg2 > 0), 0.0, 1.0)
-    reach = (ex - t * dx) ** 2 + (ey - t * dy) ** 2 <= r2 + margin  # within r of the segment somewhere
-    test = np.flatnonzero(~always & reach)
-    rp = np.flatnonzero(reach)
-    same = point[rp[1:]] == point[rp[:-1]]
-    twice = np.zeros(rp.size, dtype=bool)
+    # within r of the segment somewhere, with a margin far above rounding
+    reach = np.flatnonzero((ex - t * dx) ** 2 + (ey - t * dy) ** 2 <= radius_m * radius_m * (1.0 + 1e-6))
+    order = reach[np.argsort(point.take(reach), kind="stable")]  # by sensor; a sensor's pairs by UAV (query order)
+    point = point.take(order)
+    same = point[1:] == point[:-1]
+    twice = np.zeros(point.size, dtype=bool)
     twice[:-1] |= same
     twice[1:] |= same
-    multi = rp[twice]
+    multi = np.flatnonzero(twice)
     new = np.ones(multi.size, dtype=bool)
     if multi.size:
         new[1:] = point[multi[1:]] != point[multi[:-1]]
-    return Candidates(point, uav, always, test, uav[test], x[test], y[test], multi, np.flatnonzero(new),
-                      np.cumsum(new) - 1)
+    group = np.cumsum(new) - 1
+    return Candidates(point, uav.take(order), x.take(order), y.take(order), multi, group,
+                      np.arange(multi.size) - np.flatnonzero(new)[group])
 
 
 def cover_among(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius_m: float,
@@ -229,33 +232,72 @@ def cover_among(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius
     return cover_pairs(field, cand, uav_xy, radius_m, rng)[0]
 
 
+class CoverPlan(NamedTuple):
+    """`cover_pairs` at each slot of a gliding step, computed in one go when the step begins (`plan_cover`)."""
+
+    holds: NDArray[np.bool_]
+    """(S, pairs): which candidate pairs hold at the step's slot s + 1."""
+    tied: NDArray[np.bool_]
+    """(S,): a contested sensor is exactly as near two UAVs, so the slot's random priorities decide (its
+    row of `holds` is recomputed then)."""
+
+
+def plan_cover(field: SensorField, cand: Candidates, path_xy: FloatArray, radius_m: float,
+               priority: IntArray | None = None) -> CoverPlan:
+    """Which candidate pairs hold with the UAVs at each of the S positions `path_xy` (S, K, 2): inside the
+    disc, and the nearest UAV of a contested sensor; exact ties go to the highest of `priority` (S, K), or
+    are flagged in `tied` without them. The same floating-point operations as `cover`, element by element."""
+    xy = np.asarray(path_xy, dtype=np.float64)
+    ux, uy = np.ascontiguousarray(xy[:, :, 0]), np.ascontiguousarray(xy[:, :, 1])
+    d2 = _dist2(cand.x_m, cand.y_m, ux, uy, cand.uav)
+    inside = d2 <= radius_m * radius_m
+    tied = np.zeros(xy.shape[0], dtype=bool)
+    if cand.multi.size:  # a sensor inside two discs goes to the nearer UAV
+        im = inside[:, cand.multi]
+        g, r = cand.multi_group, cand.multi_rank
+        # Each contested sensor's pairs as one column of an (m, G) table per slot: minima over its rows.
+        table = np.full((xy.shape[0], int(r.max()) + 1, int(g[-1]) + 1), np.inf)
+        dm = np.where(im, d2[:, cand.multi], np.inf)
+        table[:, r, g] = dm
+        nearest = im & (dm == table.min(axis=1)[:, g])
+        if priority is None:
+            count = np.zeros(table.shape, dtype=np.int16)
+            count[:, r, g] = nearest
+            tied = (count.sum(axis=1) > 1).any(axis=1)
+        else:  # exact ties (UAVs at equal distance): the highest random priority of the slot wins
+            rank = np.where(nearest, np.take(np.asarray(priority), cand.uav.take(cand.multi), axis=1), -1)
+            ranks = np.full(table.shape, -1, dtype=rank.dtype)
+            ranks[:, r, g] = rank
+            nearest &= rank == ranks.max(axis=1)[:, g]
+        inside[:, cand.multi] = nearest
+    return CoverPlan(inside, tied)
+
+
+def _dist2(x: FloatArray, y: FloatArray, ux: FloatArray, uy: FloatArray, uav: IntArray) -> FloatArray:
+    """(S, n): (x - ux[s, uav])**2 + (y - uy[s, uav])**2 for n points and UAV positions ux, uy (S, K), the
+    same float operations as `cover`'s (a - b and b - a square alike), in place on two temporaries."""
+    dx = np.take(ux, uav, axis=1)
+    dx -= x
+    dx *= dx
+    dy = np.take(uy, uav, axis=1)
+    dy -= y
+    dy *= dy
+    dx += dy
+    return dx
+
+
 def cover_pairs(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius_m: float,
-                rng: np.random.Generator) -> tuple[Coverage, NDArray[np.bool_]]:
-    """`cover_among`, and which candidate pairs hold (the sensor uploads to the pair's UAV)."""
+                rng: np.random.Generator, plan: CoverPlan | None = None, slot: int = 0
+                ) -> tuple[Coverage, NDArray[np.bool_]]:
+    """`cover_among`, and which candidate pairs hold (the sensor uploads to the pair's UAV). With `plan`, the
+    UAVs are at the plan's position `slot` (0-based), and its row is used unless that slot has a tie."""
     xy = np.asarray(uav_xy, dtype=np.float64)
     priority = rng.permutation(xy.shape[0])
-    u = cand.test_uav
-    inside = cand.always.copy()
-    inside[cand.test] = (cand.x_m - xy[u, 0]) ** 2 + (cand.y_m - xy[u, 1]) ** 2 <= radius_m * radius_m
-    if cand.multi.size:  # a sensor inside two discs goes to the nearer UAV
-        im = inside[cand.multi]
-        hot = (np.add.reduceat(im.view(np.int8), cand.multi_first) >= 2)[cand.multi_group] & im
-        if hot.any():
-            h, g = cand.multi[hot], cand.multi_group[hot]  # the pairs of contested sensors, by sensor
-            p, k = cand.point[h], cand.uav[h]
-            d2 = (field.x_m[p] - xy[k, 0]) ** 2 + (field.y_m[p] - xy[k, 1]) ** 2
-            new = np.ones(g.size, dtype=bool)
-            new[1:] = g[1:] != g[:-1]
-            first, group = np.flatnonzero(new), np.cumsum(new) - 1
-            nearest = d2 == np.minimum.reduceat(d2, first)[group]
-            # Exact ties (UAVs at equal distance): the highest random priority of this call wins.
-            rank = np.where(nearest, priority[k], -1)
-            inside[h] = rank == np.maximum.reduceat(rank, first)[group]
-    sel = np.flatnonzero(inside)
-    point = cand.point[sel]
-    free = np.ones(field.x_m.size, dtype=bool)
-    free[point] = False
-    return Coverage(point, cand.uav[sel], np.flatnonzero(free)), inside
+    if plan is not None and slot < plan.tied.size and not plan.tied[slot]:
+        holds = plan.holds[slot]
+    else:
+        holds = plan_cover(field, cand, xy[None], radius_m, priority[None]).holds[0]
+    return Coverage(np.compress(holds, cand.point), np.compress(holds, cand.uav), field.x_m.size), holds
 
 
 def changed_sensors(cand: Candidates, before: NDArray[np.bool_], after: NDArray[np.bool_]

@@ -45,6 +45,10 @@ class Glide(NamedTuple):
     """the sensors the step's flight may cover (found at its first slot)."""
     holds: NDArray[np.bool_] | None = None
     """which candidate pairs hold after the slot last run (`sn.cover_pairs`)."""
+    path: FloatArray | None = None
+    """(slots_per_step, K, 2): where the UAVs are after each of the step's slots (found at its first slot)."""
+    plan: sn.CoverPlan | None = None
+    """the candidate pairs that hold at each of those positions (`sn.plan_cover`)."""
 
 
 class WorldState(NamedTuple):
@@ -153,18 +157,22 @@ def _glide_one_slot(static: WorldStatic, state: WorldState, streams: WorldStream
     g = state.glide
     assert g is not None
     fleet = static.scenario.fleet
-    xy = glide_position(g.start, g.target, g.flown + 1, fleet.step_m / fleet.slots_per_step)
-    if g.candidates is None:  # the step's first slot: the sensors its whole flight may reach
-        g = g._replace(candidates=sn.candidates(static.field, g.start, g.target, fleet.coverage_radius_m, g.active))
-    elif np.array_equal(xy, state.uav_xy):
-        return state._replace(glide=g._replace(flown=g.flown + 1))  # every UAV there already: coverage unchanged
+    per_slot_m, radius = fleet.step_m / fleet.slots_per_step, fleet.coverage_radius_m
+    slot = g.flown  # 0-based within the step
+    if g.candidates is None:  # the step's first slot: the sensors its whole flight may reach, and who covers them
+        cand = sn.candidates(static.field, g.start, g.target, radius, g.active)
+        path = np.stack([glide_position(g.start, g.target, s, per_slot_m) for s in range(1, fleet.slots_per_step + 1)])
+        g = g._replace(candidates=cand, path=path, plan=sn.plan_cover(static.field, cand, path, radius))
+    assert g.candidates is not None and g.path is not None
+    xy = g.path[slot] if slot < len(g.path) else glide_position(g.start, g.target, slot + 1, per_slot_m)
+    if slot and np.array_equal(xy, state.uav_xy):
+        return state._replace(glide=g._replace(flown=slot + 1))  # every UAV there already: coverage unchanged
     cand = g.candidates
-    assert cand is not None
-    cov, holds = sn.cover_pairs(static.field, cand, xy, fleet.coverage_radius_m, streams.ties)
+    cov, holds = sn.cover_pairs(static.field, cand, xy, radius, streams.ties, g.plan, slot)
     changes = None if g.holds is None else sn.changed_sensors(cand, g.holds, holds)
     sensors, bits = sn.recover(static.field, state.sensors, state.coverage, cov, state.slot,
                                static.scenario.sensors.arrival_cap_bits, streams.arrivals, changes)
-    return state._replace(glide=g._replace(flown=g.flown + 1, holds=holds), uav_xy=xy, coverage=cov,
+    return state._replace(glide=g._replace(flown=slot + 1, holds=holds), uav_xy=xy, coverage=cov,
                           sensors=sensors, generated_bits=state.generated_bits + bits)
 
 

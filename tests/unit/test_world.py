@@ -64,7 +64,7 @@ def test_alg2_freshness_by_hand() -> None:
     index, _ = SpatialIndex.sorting(np.array([10.0, 20.0, 500.0]), np.array([10.0, 10.0, 10.0]), 400.0)
     field = sn.SensorField(index.x, index.y, np.array([0.0, 0.0, 0.0]), index, True)
     state = sn.SensorState(np.array([1500, 0, 700]), np.array([4.0, 2.0, 3.0]), np.zeros(3, dtype=np.int64))
-    cov = sn.Coverage(np.array([0, 1]), np.array([0, 0]), np.array([2]))
+    cov = sn.Coverage(np.array([0, 1]), np.array([0, 0]), 3)
     out = sn.collect(field, state, cov, 1000, 1000.0, 1, np.random.default_rng(0))  # rates 0: no arrivals
     assert out.collected_bits.tolist() == [1000]
     assert out.state.buffer_bits.tolist() == [500, 0, 700]
