@@ -7,6 +7,7 @@ rewrites the markdown from whatever results are there.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -51,6 +52,10 @@ most of it; the learned correction has so far tied its own prior.
 
 
 def result_path(results: Path, policy: str, k: int, seed: int, slots: int) -> Path:
+    """One run's result file; the learned planner's name carries the shipped model's digest, so a new model
+    is run again instead of being reported with an old model's figures."""
+    if policy == "learned":
+        policy = f"learned-{hashlib.sha256(DEFAULT_MODEL.read_bytes()).hexdigest()[:12]}"
     return results / f"{policy}-K{k}-seed{seed}-{slots}.json"
 
 
