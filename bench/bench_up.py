@@ -55,8 +55,9 @@ def main() -> int:
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     for i in range(args.repeats):
         fig = one_run(args.uavs, args.slots, args.policy, Path(tempfile.mkdtemp(prefix="bench-up-")), args.up_args)
-        print(f"run {i}: K={args.uavs} {args.policy} {args.slots} slots lock-step: first slot {fig['first_slot_s']:.1f} s "
-              f"after start; {fig['slots_per_s']:.1f} slots/s ({fig['run_wall_s']:.1f} s run, "
+        print(f"run {i}: K={args.uavs} {args.policy} {args.slots} slots lock-step: first slot "
+              f"{fig['first_slot_s']:.1f} s after start; {fig['slots_per_s']:.1f} slots/s "
+              f"({fig['run_wall_s']:.1f} s run, "
               f"{fig['total_wall_s']:.1f} s in all); CPU of all processes {fig['cpu_s']:.1f} s = "
               f"{fig['cpu_ms_per_slot']:.1f} ms per slot")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

@@ -252,11 +252,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
     check_up(load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key, gcs=args.gcs,
              record=args.record, out=args.out, connect=args.connect, connect_timeout_s=args.connect_timeout)
-    from cloud.network import configure_torch
     from uavmec.launcher import UpOptions, final_line, up
-    from uavmec.simulate import options_from_args
+    from uavmec.options import options_from_args
 
-    configure_torch(1)
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
     _at_least_one(args, "checkpoint_every", "weights_every")

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -26,47 +25,19 @@ from cloud.network import acting_params
 from core.allocate import Allocate, allocate_and_serve, allocator_for
 from core.arrays import FloatArray
 from core.books import Books
-from core.choices import POLICIES, AllocatorName, PolicyName, needs_square
+from core.choices import needs_square
 from core.config import Scenario
 from core.coverage import COARSE_CELL_M, ScoringNet, coordinated_actions, learned_actions, sole_removal
 from core.edge import QueueStep
 from core.kinematics import waypoints
-from core.lyapunov import ALLOCATORS, SlotAllocation
+from core.lyapunov import SlotAllocation
 from core.qnet import ActingNet, Policy
 from core.reward import path_step_reward
 from core.streams import Stream, rng, torch_seed
 from twin import world as w
+from uavmec.options import RunOptions
 from uavmec.planner_model import load_planner, save_planner
 from uavmec.runlog import RunLog
-
-
-@dataclass(frozen=True)
-class RunOptions:
-    """How to run a scenario (what `uavmec sim` and `uavmec up` take besides the scenario)."""
-
-    slots: int = 10_000
-    """system slots to run (the paper's runs: 10000, or 3000 for Fig. 5)."""
-    policy: PolicyName = "dqn"
-    alloc: AllocatorName = "lyapunov"
-    """a key of core.lyapunov.ALLOCATORS."""
-    learn: bool = True
-    """dqn and learned: train online (False evaluates the loaded network greedily, without exploration)."""
-    load_model: Path | None = None
-    """dqn: a learner checkpoint; learned: a planner model file (default: the shipped one)."""
-    save_model: Path | None = None
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if self.slots < 1:
-            raise ValueError(f"slots must be >= 1, got {self.slots}")
-        if self.policy not in POLICIES:
-            raise ValueError(f"policy must be one of {POLICIES}, got {self.policy!r}")
-        if self.alloc not in ALLOCATORS:
-            raise ValueError(f"alloc must be one of {tuple(ALLOCATORS)}, got {self.alloc!r}")
-        if self.load_model is not None and self.policy not in ("dqn", "learned"):
-            raise ValueError("--load-model needs --policy dqn or learned")
-        if not self.learn and self.load_model is None and self.policy == "dqn":
-            raise ValueError("evaluating a DQN without learning needs --load-model")
 
 
 class RunResult(NamedTuple):

@@ -33,8 +33,8 @@ from runtime.bus import Bus, Endpoints, free_port
 from runtime.lifeline import PARENT_ENV
 from runtime.mailbox import Mailbox
 from runtime.service import CONNECT_TIMEOUT_S
-from uavmec.engine import RunOptions
 from uavmec.monitor import RunAssembler
+from uavmec.options import RunOptions
 from uavmec.preflight import check_up, error_lines
 from uavmec.runlog import distributed_identity, summarize, write_outputs
 from uavmec.secure import OBSERVER, Profile, service_users, write_profile
@@ -78,6 +78,18 @@ class UpOptions:
     secure: bool = False
     """the secure profile (uavmec.secure): a router with authentication and access control on
     loopback, every service a client with its own credentials, MAVLink signing on."""
+
+
+def seconds_since_start() -> float:
+    """Seconds since this process started (Linux: from /proc; elsewhere since this module was imported)."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.monotonic() - _IMPORTED
+
+
+_IMPORTED = time.monotonic()
 
 
 def uavmec_command() -> list[str]:
@@ -368,9 +380,14 @@ def _up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
         asm = RunAssembler(opts.run.slots, k, scn.slot_s / opts.speed if opts.realtime else None)
         bar = tqdm(total=opts.run.slots, disable=not opts.run.progress, unit="slot", desc=f"up {opts.run.policy}")
 
+        first_slot: list[float] = []
+
         def on_message(topic: str, msg: Any) -> None:
             asm.on_message(topic, msg)
             if topic == Topic.WORLD_SLOT:
+                if not first_slot:  # start-up, the services' imports and joining included
+                    first_slot.append(seconds_since_start())
+                    tqdm.write(f"first slot {first_slot[0]:.1f} s after up started")
                 bar.update(max(0, msg.slot + 1 - bar.n))
             mail.box[topic].clear()  # the assembler keeps what it needs
 
