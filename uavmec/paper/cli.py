@@ -26,30 +26,54 @@ def add_parser(sub: Any) -> None:
                      help="local: a process pool here; ray: Ray tasks (pip install -e '.[ray]')")
     pap.add_argument("--address", metavar="HOST:PORT",
                      help="--executor ray: the head of a running Ray cluster (default: start Ray here)")
+    pap.add_argument("--profile", metavar="NAME",
+                     help="scenario profile of every job: paper (the default) or authors (their simulator's world: "
+                          "gliding UAVs, per-second regional rates; each figure keeps its own K, V, sight and "
+                          "discount; docs/MODEL.md §2.4). Keep each profile's run in its own --out DIR")
+    pap.add_argument("--compare", type=Path, metavar="DIR2",
+                     help="the output directory of the other profile's run: REPORT.md shows both profiles' claims "
+                          "side by side (e.g. `uavmec paper rerender docs/paper --compare docs/paper-authors`)")
     pap.add_argument("--quiet", action="store_true", help="no progress bar")
     pap.set_defaults(func=cmd_paper)
 
 
+def _rerender(args: argparse.Namespace, out: Path) -> list[dict[str, Any]] | str:
+    """The claims re-rendered from `out`, or the one line that says why not."""
+    from uavmec.paper.run import rerender, rerender_results
+
+    if args.profile is not None:
+        return "the run's profile is in its store; --profile is for running jobs"
+    if (out / "jobs" / "run.json").exists():
+        return rerender(out, compare=args.compare)
+    if args.compare is not None:
+        return f"--compare needs a run with a job store ({out}/jobs/run.json)"
+    if (out / "results.json").exists():
+        return rerender_results(out)
+    return f"{out} has neither a job store (jobs/run.json) nor results.json"
+
+
 def cmd_paper(args: argparse.Namespace) -> int:
+    from core.profiles import PROFILES
     from uavmec.paper import report
     from uavmec.paper.executors import ExecutorError
-    from uavmec.paper.run import MissingJobs, rerender, rerender_results, run_paper
+    from uavmec.paper.run import MissingJobs, run_paper
 
     t0 = time.perf_counter()
+    if args.profile is not None and args.profile not in PROFILES:
+        print(f"uavmec paper: --profile: unknown profile {args.profile!r} (known: {', '.join(PROFILES)})",
+              file=sys.stderr)
+        return 2
     try:
         if args.figure == "rerender":
             out = args.dir or args.out
             if out is None:
                 print("uavmec paper rerender: give the run's directory", file=sys.stderr)
                 return 2
-            if (out / "jobs" / "run.json").exists():
-                claims = rerender(out)
-            elif (out / "results.json").exists():
-                claims = rerender_results(out)
-            else:
-                print(f"uavmec paper rerender: {out} has neither a job store (jobs/run.json) nor results.json",
-                      file=sys.stderr)
+            got = _rerender(args, out)
+            if isinstance(got, str):
+                print(f"uavmec paper rerender: {got}", file=sys.stderr)
                 return 2
+            claims = got
         else:
             if args.out is None:
                 print("uavmec paper: --out DIR is required", file=sys.stderr)
@@ -62,8 +86,8 @@ def cmd_paper(args: argparse.Namespace) -> int:
             out = args.out
             claims = run_paper(args.figure, out, quick=args.quick, workers=args.workers, gamma_runs=args.gamma_runs,
                                seeds=args.seeds, progress=not args.quiet, executor=args.executor,
-                               address=args.address)
-    except (ExecutorError, MissingJobs) as e:
+                               address=args.address, profile=args.profile or PROFILES[0], compare=args.compare)
+    except (ExecutorError, MissingJobs, report.BadCompare) as e:
         print(f"uavmec paper: {e}", file=sys.stderr)
         return 2
     undecided = [c["id"] for c in claims if c["verdict"] == "undecided"]

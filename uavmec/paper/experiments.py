@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -50,16 +50,21 @@ class Plan:
     """Monte Carlo runs per (g_disc, M) point (paper: 12)."""
     seeds: int = SEEDS
     """Seeds 0..seeds-1 of every Fig. 4, 6, 7 curve."""
+    profile: str = jb.DEFAULT_PROFILE
+    """the scenario profile every job runs under (core.profiles; `jobs.profile_base`)."""
 
     @classmethod
-    def make(cls, quick: bool, gamma_runs: int | None = None, seeds: int | None = None) -> Plan:
+    def make(cls, quick: bool, gamma_runs: int | None = None, seeds: int | None = None,
+             profile: str = jb.DEFAULT_PROFILE) -> Plan:
         if quick:
-            return cls(True, 120, 40, gamma_runs or 2, seeds or 2)
-        return cls(False, 10_000, 3000, gamma_runs or GAMMA_RUNS, seeds or SEEDS)
+            return cls(True, 120, 40, gamma_runs or 2, seeds or 2, profile)
+        return cls(False, 10_000, 3000, gamma_runs or GAMMA_RUNS, seeds or SEEDS, profile)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"quick": self.quick, "slots": self.slots, "gamma_slots": self.gamma_slots,
-                "gamma_runs": self.gamma_runs, "seeds": self.seeds}
+        """The plan as the manifest and results.json keep it (the default profile left out, as in job keys)."""
+        out: dict[str, Any] = {"quick": self.quick, "slots": self.slots, "gamma_slots": self.gamma_slots,
+                               "gamma_runs": self.gamma_runs, "seeds": self.seeds}
+        return out if self.profile == jb.DEFAULT_PROFILE else out | {"profile": self.profile}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -109,7 +114,7 @@ def path_jobs(figures: Iterable[str], plan: Plan) -> list[PathJob]:
     jobs: dict[str, PathJob] = {}
 
     def add(job: PathJob) -> None:
-        jobs[job.key] = job
+        jobs[job.key] = replace(job, profile=plan.profile)  # the plan's profile for every job
 
     needs_trace = bool(figs & {"buffer", "power"})
     for s in range(plan.seeds):
@@ -146,7 +151,7 @@ def replay_jobs(figures: Iterable[str], plan: Plan) -> list[ReplayJob]:
 
     def add(trace: str, s: int, alloc: str, v: float, d: float | None) -> None:
         key = replay_key(trace, s, alloc, v, d)
-        jobs[key] = ReplayJob(key, run_key(trace, s), alloc, v, d)
+        jobs[key] = ReplayJob(key, run_key(trace, s), alloc, v, d, plan.profile)
 
     for s in range(plan.seeds):
         if "buffer" in figs:
@@ -224,19 +229,20 @@ def run_all(paths: list[PathJob], replays: list[ReplayJob], make_executor: Calla
         say(f"store: {cached} of {cached + todo} jobs already done, computing the other {todo}")
     elif cached:
         say(f"store: all {cached} jobs already done")
-    if not todo:
-        return Results(out_paths, out_replays, time.perf_counter() - t0, 0)
-    executor = make_executor()
-    bar = _Bar(estimate(todo_paths, todo_replays, slots_of), todo, cached, progress)
-    try:
-        _compute(todo_paths, todo_replays, executor, store, keys, out_paths, out_replays, slots_of, uavs_of, bar)
-    except BaseException:
-        bar.bar.close()
-        raise
-    finally:
-        if store is not None:
-            store.flush()  # what finished is on disk, also when the run stops
-    bar.close()
+    if todo:
+        executor = make_executor()
+        bar = _Bar(estimate(todo_paths, todo_replays, slots_of), todo, cached, progress)
+        try:
+            _compute(todo_paths, todo_replays, executor, store, keys, out_paths, out_replays, slots_of, uavs_of, bar)
+        except BaseException:
+            bar.bar.close()
+            raise
+        finally:
+            if store is not None:
+                store.flush()  # what finished is on disk, also when the run stops
+        bar.close()
+    if store is not None:
+        store.report_float_envs([*out_paths.values(), *out_replays.values()])
     return Results(out_paths, out_replays, time.perf_counter() - t0, todo)
 
 

@@ -31,9 +31,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.config import Scenario
+from core.profiles import profile_scenario
+from uavmec.paper.floatenv import float_environment
 from uavmec.paper.replay import ReplayResult, Trace, replay, trace_of
 
 REPO_PACKAGES = ("core", "protocol", "runtime", "twin", "agents", "cloud", "uavmec")
+DEFAULT_PROFILE = "paper"
+
+
+def profile_base(profile: str) -> Scenario:
+    """The scenario a job of `profile` starts from (core.profiles; the paper profile: the defaults). The job's
+    own values (K, sight, discount, rates scale, V, distances) are set over it and win, as command-line flags
+    win over a profile: the figures keep their experiments and the profile brings its world (MODEL.md §2.4)."""
+    return Scenario() if profile == DEFAULT_PROFILE else profile_scenario(profile)
 
 
 @dataclass(frozen=True)
@@ -50,9 +60,10 @@ class PathJob:
     rate_scale: float = 1.0
     seed: int = 0
     trace: bool = False
+    profile: str = DEFAULT_PROFILE
 
     def scenario(self) -> Scenario:
-        base = Scenario()
+        base = profile_base(self.profile)
         s = base.sensors
         return base.with_(seed=self.seed, fleet={"count": self.uavs},
                           sensors={"rate_min_bits": s.rate_min_bits * self.rate_scale,
@@ -80,10 +91,11 @@ class ReplayJob:
     alloc: str
     V: float
     distance_m: float | None = None
+    profile: str = DEFAULT_PROFILE
 
     def scenario(self, uavs: int) -> Scenario:
         radio = {} if self.distance_m is None else {"distance_mode": "fixed", "fixed_distance_m": self.distance_m}
-        return Scenario().with_(fleet={"count": uavs}, lyapunov={"V": self.V}, radio=radio)
+        return profile_base(self.profile).with_(fleet={"count": uavs}, lyapunov={"V": self.V}, radio=radio)
 
     def cost(self, slots: int) -> float:
         """Estimated CPU seconds (measured per-slot costs of each scheme at K=9)."""
@@ -104,6 +116,8 @@ class PathOut(NamedTuple):
     cpu_s: float
     code: str
     """code_hash() of the process that computed it."""
+    float_env: dict[str, Any] | None = None
+    """float_environment() of the process that computed it (None: a result stored before it was recorded)."""
 
 
 class ReplayOut(NamedTuple):
@@ -112,6 +126,7 @@ class ReplayOut(NamedTuple):
     wall_s: float
     cpu_s: float
     code: str
+    float_env: dict[str, Any] | None = None
 
 
 Out = PathOut | ReplayOut
@@ -190,7 +205,12 @@ def scenario_of(job: Job, uavs: int = 0) -> dict[str, Any]:
 
 
 def spec_of(job: Job) -> dict[str, Any]:
-    return {"kind": type(job).__name__, **dataclasses.asdict(job)}
+    """The job's fields; the default profile is left out, so that its keys are those of the store before
+    profiles (a store of the paper profile stays valid)."""
+    spec = {"kind": type(job).__name__, **dataclasses.asdict(job)}
+    if spec["profile"] == DEFAULT_PROFILE:
+        del spec["profile"]
+    return spec
 
 
 def digest(obj: Any) -> str:
@@ -233,11 +253,12 @@ def do_path(job: PathJob) -> PathOut:
     log = res.log
     trace = trace_of(scn, log.collected_bits, log.gain, log.uav_x_m, log.uav_y_m) if job.trace else None
     return PathOut(job.key, log.urgency.copy(), trace, res.train_steps, time.perf_counter() - t0,
-                   time.process_time() - c0, code_hash())
+                   time.process_time() - c0, code_hash(), float_environment())
 
 
 def do_replay(job: ReplayJob, trace: Trace) -> ReplayOut:
     init_worker()
     t0, c0 = time.perf_counter(), time.process_time()
     res = replay(trace, job.scenario(trace.collected_bits.shape[1]), job.alloc)
-    return ReplayOut(job.key, res, time.perf_counter() - t0, time.process_time() - c0, code_hash())
+    return ReplayOut(job.key, res, time.perf_counter() - t0, time.process_time() - c0, code_hash(),
+                     float_environment())

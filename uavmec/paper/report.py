@@ -3,9 +3,13 @@ every deviation from the paper."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 from uavmec.paper import experiments as ex
+from uavmec.paper.floatenv import describe
+from uavmec.paper.jobs import DEFAULT_PROFILE
 
 DEVIATIONS = [
     "The paper's figures are empty placeholders (MODEL.md, header): there are no curve values to match, so each claim "
@@ -151,6 +155,77 @@ def _invocations(meta: dict[str, Any]) -> str:
     return f"{wall:.0f} s wall over {len(runs)} invocation(s) that computed them ({each})"
 
 
+class BadCompare(ValueError):
+    """`--compare DIR` names no run of the other profile."""
+
+
+def other_run(other: Path, profile: str) -> dict[str, Any]:
+    """The claims and plan of the run in `other` (its claims.json and results.json), to show beside a run of
+    `profile`; it must be a run of another profile."""
+    try:
+        claims = json.loads((other / "claims.json").read_text())
+        plan = json.loads((other / "results.json").read_text())["plan"]
+    except (OSError, ValueError, KeyError) as e:
+        raise BadCompare(f"--compare {other}: not the output directory of a `uavmec paper` run (needs its "
+                         f"claims.json and results.json: {type(e).__name__}: {e})") from None
+    theirs = plan.get("profile", DEFAULT_PROFILE)
+    if theirs == profile:
+        raise BadCompare(f"--compare {other}: that run is also under --profile {profile}; compare a run of the other "
+                         "profile")
+    return {"dir": str(other), "profile": theirs, "claims": claims, "plan": plan}
+
+
+def _verdicts_runs_margins(c: dict[str, Any] | None) -> tuple[str, str, str]:
+    if c is None:
+        return "not run", "-", "-"
+    return c["verdict"], str(c["runs"]), _fmt(c["margin"])
+
+
+def profiles_section(profile: str, claims: list[dict[str, Any]], plan: dict[str, Any],
+                     other: dict[str, Any]) -> list[str]:
+    """Both profiles' claims side by side (the paper profile's first), and a sentence per claim whose verdict
+    differs between them."""
+    mine: dict[str, Any] = {"profile": profile, "claims": claims, "plan": plan}
+    a, b = (mine, other) if profile == DEFAULT_PROFILE else (other, mine)
+    by_a = {c["id"]: c for c in a["claims"]}
+    by_b = {c["id"]: c for c in b["claims"]}
+    ids = list(dict.fromkeys([*by_a, *by_b]))
+    pa, pb = a["profile"], b["profile"]
+    lines = [f"## The claims under both profiles (`--profile {pa}` | `--profile {pb}`)", "",
+             f"The `--profile {other['profile']}` run is `{other['dir']}` (its own REPORT.md has its figures and "
+             "evidence). Runs and margin: this profile / that profile, as in the claims table above.", ""]
+    if {k: v for k, v in a["plan"].items() if k != "profile"} != {k: v for k, v in b["plan"].items() if k != "profile"}:
+        lines += [f"**The two runs have different plans** ({pa}: {_plan_words(a['plan'])}; {pb}: "
+                  f"{_plan_words(b['plan'])}): a verdict may differ for that reason alone.", ""]
+    lines += [f"| claim | verdict, {pa} | verdict, {pb} | runs ({pa} / {pb}) | margin ({pa} / {pb}) |",
+              "|---|---|---|---|---|"]
+    changed: list[str] = []
+    for cid in ids:
+        va, ra, ma = _verdicts_runs_margins(by_a.get(cid))
+        vb, rb, mb = _verdicts_runs_margins(by_b.get(cid))
+        lines.append(f"| {cid} | **{va}** | **{vb}** | {ra} / {rb} | {ma} / {mb} |")
+        if va != vb:
+            statement = (by_a.get(cid) or by_b.get(cid) or {}).get("statement", "")
+            changed.append(f"* **{cid}** {va} under the {pa} profile and {vb} under the {pb} profile (margin {ma} -> "
+                           f"{mb}, runs {ra} / {rb}): {statement}")
+    lines += ["", f"{len(changed)} of {len(ids)} claims change verdict between the profiles"
+              + (":" if changed else "."), ""]
+    return lines + ([*changed, ""] if changed else [])
+
+
+def _plan_words(plan: dict[str, Any]) -> str:
+    return (f"{'quick' if plan.get('quick') else 'full'}, {plan.get('slots')} slots x {plan.get('seeds', 1)} seeds, "
+            f"Fig. 5 {plan.get('gamma_slots')} slots x {plan.get('gamma_runs')} runs")
+
+
+def _float_env_lines(meta: dict[str, Any]) -> list[str]:
+    envs = meta.get("float_envs") or []
+    if len(envs) == 1:
+        return [f"Float environment of every job: {describe(envs[0][0])}.  "]
+    return [f"**Float environments: the jobs ran in {len(envs)} of them** (results may differ in the last bits "
+            "from a run in one): " + "; ".join(f"{n} jobs in [{describe(e)}]" for e, n in envs) + ".  "]
+
+
 def counts_line(claims: list[dict[str, Any]]) -> str:
     n = {v: sum(c["verdict"] == v for c in claims) for v in ("holds", "fails", "undecided")}
     return (f"{n['holds']} of {len(claims)} claims hold, {n['fails']} fail, {n['undecided']} undecided")
@@ -166,15 +241,23 @@ def write(summary: dict[str, Any], claims: list[dict[str, Any]], pictures: list[
         f"Mode: {'quick (reduced horizons and runs, same code paths)' if plan['quick'] else 'full'}; horizons "
         f"{plan['slots']} slots x {plan.get('seeds', 1)} seed(s) (Figs. 4, 6, 7), {plan['gamma_slots']} slots x "
         f"{plan['gamma_runs']} runs per point (Fig. 5).  ",
+        f"Scenario profile: `--profile {meta.get('profile', DEFAULT_PROFILE)}`"
+        + ("" if meta.get("profile", DEFAULT_PROFILE) == DEFAULT_PROFILE else
+           " (its world: gliding UAVs, per-second regional rates, border, N0; the figures keep their own K, V, sight "
+           "and discount, MODEL.md §2.4)") + ".  ",
         f"Machine: {meta.get('machine', 'not recorded')}.  ",
+        *(_float_env_lines(meta) if "float_envs" in meta else []),
         f"Compute: {meta['jobs']} jobs, {meta['cpu_s']:.0f} s of job CPU time in all; {_invocations(meta)}.  ",
         _this_invocation(meta),
-        f"Claims: {counts_line(claims)} under the MODEL.md defaults (undecided: fewer runs than the test needs, or "
+        f"Claims: {counts_line(claims)} under the `{meta.get('profile', DEFAULT_PROFILE)}` profile (undecided: "
+        "fewer runs than the test needs, or "
         "a confidence interval that contains the threshold).", "",
         "## Claims", "",
         "Margin: for C1-C13 the smallest part's mean / 95% CI half-width over the runs (> 1 holds, < -1 fails, "
         "undecided between; n/a: too few runs); for C14-C19 the smallest relative margin on the seed-mean curves "
         "(>= 0 holds).", "", *_claims_table(claims), "",
+        *(profiles_section(meta.get("profile", DEFAULT_PROFILE), claims, plan, meta["compare"])
+          if "compare" in meta else []),
         "## Claims that do not hold: why, and their evidence", "", *_not_holding(claims),
     ]
     for name in pictures:

@@ -9,6 +9,7 @@ import platform
 import shlex
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from uavmec.paper import claims as cl
 from uavmec.paper import executors, figures, report, summary
 from uavmec.paper import experiments as ex
 from uavmec.paper import jobs as jb
+from uavmec.paper.floatenv import cpu_model
 from uavmec.paper.store import Store
 
 SMOKE_LINE = ("paper --quick is a smoke test: reduced horizons, seeds and runs; it checks the code paths and its "
@@ -73,15 +75,8 @@ def pictures(out: Path, figs: tuple[str, ...], res: ex.Results, summ: dict[str, 
 
 
 def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.system()}"
+    return (f"{platform.node()}, {cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{platform.system()}")
 
 
 RENDER_FILES = ("claims.py", "summary.py", "figures.py", "report.py", "run.py", "experiments.py")
@@ -94,14 +89,19 @@ def render_hash() -> str:
     return jb.digest({f: (here / f).read_text() for f in RENDER_FILES})
 
 
-def _stamp(store: Store, man: dict[str, Any]) -> str:
-    return jb.digest({"keys": store.keys, "render": render_hash(), "invocations": man.get("invocations", [])})
+def _stamp(store: Store, man: dict[str, Any], compare: Path | None = None) -> str:
+    parts: dict[str, Any] = {"keys": store.keys, "render": render_hash(), "invocations": man.get("invocations", [])}
+    if compare is not None:  # the other profile's claims are part of the report
+        claims = compare / "claims.json"
+        parts["compare"] = claims.read_text() if claims.exists() else None
+    return jb.digest(parts)
 
 
 def _write_all(out: Path, figs: tuple[str, ...], plan: ex.Plan, res: ex.Results, meta: dict[str, Any],
-               store: Store) -> list[dict[str, Any]]:
+               store: Store, compare: Path | None = None) -> list[dict[str, Any]]:
     summ = summary.summarize(res, figs, plan)
     claims = cl.decide(summ)
+    other = None if compare is None else report.other_run(compare, plan.profile)
     stride = 1 if plan.quick else 10
     write_raw(out, res, summ, stride)
     (out / "claims.json").write_text(json.dumps(claims, indent=1) + "\n")
@@ -111,18 +111,27 @@ def _write_all(out: Path, figs: tuple[str, ...], plan: ex.Plan, res: ex.Results,
     runs = man.get("invocations", [])
     meta = meta | {"jobs": len(res.paths) + len(res.replays), "computed": res.computed, "cpu_s": cpu_s,
                    "stride": stride, "machine": "; ".join(dict.fromkeys(r["machine"] for r in runs)) or machine(),
-                   "cpus": os.cpu_count(), "invocations": runs}
+                   "cpus": os.cpu_count(), "invocations": runs, "profile": plan.profile,
+                   "float_envs": float_envs([*res.paths.values(), *res.replays.values()])}
+    if other is not None:
+        meta["compare"] = other
     (out / "REPORT.md").write_text(report.write(summ, claims, names, meta))
-    (out / "render.json").write_text(json.dumps({"stamp": _stamp(store, man)}) + "\n")
+    (out / "render.json").write_text(json.dumps({"stamp": _stamp(store, man, compare)}) + "\n")
     return claims
 
 
-def _up_to_date(out: Path, store: Store) -> bool:
+def float_envs(outs: list[jb.Out]) -> list[tuple[dict[str, Any] | None, int]]:
+    """The float environments of the results, each with its number of results, the most common first."""
+    counts = Counter(json.dumps(o.float_env, sort_keys=True) for o in outs)
+    return [(json.loads(e), n) for e, n in counts.most_common()]
+
+
+def _up_to_date(out: Path, store: Store, compare: Path | None = None) -> bool:
     try:
         stamp = json.loads((out / "render.json").read_text())["stamp"]
     except (OSError, ValueError, KeyError):
         return False
-    return stamp == _stamp(store, store.manifest()) and all((out / f).exists() for f in OUTPUTS)
+    return stamp == _stamp(store, store.manifest(), compare) and all((out / f).exists() for f in OUTPUTS)
 
 
 def _manifest(store: Store, figs: tuple[str, ...], plan: ex.Plan) -> dict[str, Any]:
@@ -137,18 +146,25 @@ def _manifest(store: Store, figs: tuple[str, ...], plan: ex.Plan) -> dict[str, A
 
 def run_paper(which: str, out: Path, *, quick: bool = False, workers: int | None = None,
               gamma_runs: int | None = None, seeds: int | None = None, progress: bool = True,
-              executor: str = "local", address: str | None = None,
-              say: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    """Run figure `which` (or 'all') and write everything under `out`; returns the claims.
+              executor: str = "local", address: str | None = None, profile: str = jb.DEFAULT_PROFILE,
+              compare: Path | None = None, say: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Run figure `which` (or 'all') with every job under scenario profile `profile` and write everything
+    under `out`; returns the claims. `compare`: the output directory of the other profile's run, whose
+    claims REPORT.md then shows beside these.
 
     Jobs the store in `out/jobs` already holds (same spec, scenario and code) are not run again; when
     nothing was left to run and the outputs are those of the same results and render code, they are
     kept as they are."""
     t0 = time.perf_counter()
+    if compare is not None:
+        report.other_run(compare, profile)  # a wrong directory fails now, not after the run
     if quick:
         say(SMOKE_LINE)
     figs = ex.FIGURES if which == "all" else (which,)
-    plan = ex.Plan.make(quick, gamma_runs, seeds)
+    plan = ex.Plan.make(quick, gamma_runs, seeds, profile)
+    if profile != jb.DEFAULT_PROFILE:
+        say(f"paper: every job under --profile {profile} (its world; the figures keep their K, V, sight and "
+            "discount: docs/MODEL.md §2.4)")
     n = workers or os.cpu_count() or 1
     paths, replays = ex.path_jobs(figs, plan), ex.replay_jobs(figs, plan)
     out.mkdir(parents=True, exist_ok=True)
@@ -171,17 +187,17 @@ def run_paper(which: str, out: Path, *, quick: bool = False, workers: int | None
                                    "executor": executor, "workers": made[0].workers, "machine": machine(),
                                    "code": store.code, "finished": time.strftime("%Y-%m-%d %H:%M:%S %Z")})
         store.write_manifest(man)
-    elif _up_to_date(out, store):
+    elif _up_to_date(out, store, compare):
         say(f"outputs in {out} are up to date")
         claims: list[dict[str, Any]] = json.loads((out / "claims.json").read_text())
         return claims
     cmd = "uavmec " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["paper"] else f"paper {which}"
     meta = {"command": cmd, "wall_s": time.perf_counter() - t0, "workers": made[0].workers if made else 0,
             "executor": executor}
-    return _write_all(out, figs, plan, res, meta, store)
+    return _write_all(out, figs, plan, res, meta, store, compare)
 
 
-def rerender(out: Path, say: Callable[[str], None] = print) -> list[dict[str, Any]]:
+def rerender(out: Path, say: Callable[[str], None] = print, compare: Path | None = None) -> list[dict[str, Any]]:
     """Claims, figures, results.json and REPORT.md again from the job store in `out/jobs` alone (after a
     change to the claim tests, the figures or the report). Every job must be in the store, computed by
     the current code or, failing that, by the code of the run that last computed jobs there (said so)."""
@@ -190,6 +206,8 @@ def rerender(out: Path, say: Callable[[str], None] = print) -> list[dict[str, An
     man = Store(out, current, say).manifest()
     figs = tuple(man["figures"])
     plan = ex.Plan(**man["plan"])
+    if compare is not None:
+        report.other_run(compare, plan.profile)
     if plan.quick:
         say(SMOKE_LINE)
     paths, replays = ex.path_jobs(figs, plan), ex.replay_jobs(figs, plan)
@@ -212,9 +230,9 @@ def rerender(out: Path, say: Callable[[str], None] = print) -> list[dict[str, An
             if quiet:
                 continue
             raise
-        meta = {"command": f"uavmec paper rerender {out}", "wall_s": time.perf_counter() - t0, "workers": 0,
-                "executor": "none"}
-        return _write_all(out, figs, plan, res, meta, store)
+        cmd = f"uavmec paper rerender {out}" + ("" if compare is None else f" --compare {compare}")
+        meta = {"command": cmd, "wall_s": time.perf_counter() - t0, "workers": 0, "executor": "none"}
+        return _write_all(out, figs, plan, res, meta, store, compare)
     raise AssertionError("unreachable")
 
 

@@ -6,8 +6,10 @@ trace's job.
 Files are numpy archives of plain arrays (no pickle, so a store from elsewhere cannot run code), written
 to a temporary name and renamed, so a killed run leaves either a whole result or none. A file that does
 not load, or whose recorded key is not its name's, is recomputed. A result of the same job under
-another key (other code, another scenario) is never read: the job is recomputed and the console says
-which and why.
+another key (other code, another profile, another scenario) is never read: the job is recomputed and the
+console says which and why. Each result records the float environment it was computed in
+(`floatenv.float_environment`, not part of the key): the console says when a run's results come from
+more than one.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from uavmec.paper import jobs as jb
+from uavmec.paper.floatenv import describe
 from uavmec.paper.replay import ReplayResult, Trace
 
 FORMAT = 1
@@ -88,13 +91,24 @@ class Store:
                     meta = json.loads(bytes(z["meta"]).decode())
             except Exception:
                 continue
+            profile = meta.get("spec", {}).get("profile", jb.DEFAULT_PROFILE)
             if meta.get("code") != self.code:
                 self.stale[f"by other code ({str(meta.get('code', '?'))[:12]}; this code is {self.code[:12]})"] += 1
+            elif profile != job.profile:
+                self.stale[f"under --profile {profile} (this run: --profile {job.profile})"] += 1
             elif meta.get("scenario") != jb.digest(jb.scenario_of(job, meta.get("uavs", 0))):
                 self.stale["for another scenario"] += 1
             else:
                 self.stale["for another job spec (horizon, seed or trace)"] += 1
             return
+
+    def report_float_envs(self, outs: list[jb.Out]) -> None:
+        """One console line when the results of a run come from more than one float environment."""
+        envs = Counter(json.dumps(o.float_env, sort_keys=True) for o in outs)
+        if len(envs) > 1:
+            each = "; ".join(f"{n} in [{describe(json.loads(e))}]" for e, n in envs.most_common())
+            self.say(f"store: the {len(outs)} results in {self.dir} come from {len(envs)} float environments ({each}): "
+                     "they may differ in their last bits from a run in one environment (MODEL.md §2.4)")
 
     def report_stale(self) -> None:
         """One console line per reason a stored result was not used."""
@@ -139,7 +153,7 @@ class Store:
 
 
 def _encode(out: jb.Out, meta: dict[str, Any]) -> dict[str, Any]:
-    meta = meta | {"wall_s": out.wall_s, "cpu_s": out.cpu_s, "worker_code": out.code}
+    meta = meta | {"wall_s": out.wall_s, "cpu_s": out.cpu_s, "worker_code": out.code, "float_env": out.float_env}
     if isinstance(out, jb.PathOut):
         meta |= {"train_steps": out.train_steps, "has_trace": out.trace is not None}
         arrays: dict[str, Any] = {"urgency": out.urgency}
@@ -157,7 +171,8 @@ def _decode(meta: dict[str, Any], z: Any) -> jb.Out:
     if meta["spec"]["kind"] == "PathJob":
         trace = (Trace(z["collected_bits"], z["gain"], z["fading"]) if meta["has_trace"] else None)
         return jb.PathOut(meta["name"], z["urgency"], trace, int(meta["train_steps"]), float(meta["wall_s"]),
-                          float(meta["cpu_s"]), meta["worker_code"])
+                          float(meta["cpu_s"]), meta["worker_code"], meta.get("float_env"))
     res = ReplayResult(z["mean_queue_bits"], z["weighted_power_w"], int(meta["processed_bits"]),
                        int(meta["offloaded_bits"]))
-    return jb.ReplayOut(meta["name"], res, float(meta["wall_s"]), float(meta["cpu_s"]), meta["worker_code"])
+    return jb.ReplayOut(meta["name"], res, float(meta["wall_s"]), float(meta["cpu_s"]), meta["worker_code"],
+                        meta.get("float_env"))
