@@ -10,6 +10,7 @@ from cloud.network import configure_torch
 from core.channel import channel_gain
 from core.config import Scenario
 from uavmec.engine import RunOptions, run
+from uavmec.paper.jobs import profile_base
 from uavmec.paper.replay import fading_of, gains_for, replay, trace_of
 
 
@@ -19,10 +20,13 @@ def small() -> Scenario:
     return Scenario().with_(sensors={"count": 4000})
 
 
-def test_path_layer_does_not_depend_on_the_allocator(small: Scenario) -> None:
-    # MODEL.md §1.12: path planning never reads Q or the decisions, so the paper runs may use any scheme.
-    a = run(small, RunOptions(slots=60, policy="dqn", alloc="maxload", progress=False))
-    b = run(small, RunOptions(slots=60, policy="dqn", alloc="lyapunov", progress=False))
+@pytest.mark.parametrize("profile", ["paper", "authors"])
+def test_path_layer_does_not_depend_on_the_allocator(small: Scenario, profile: str) -> None:
+    # MODEL.md §1.12: path planning never reads Q or the decisions, so the paper runs may use any scheme
+    # (under either profile: `uavmec paper --profile authors` runs its path jobs with max-load too).
+    scn = small if profile == "paper" else profile_base(profile).with_(sensors={"count": 4000}, fleet={"count": 9})
+    a = run(scn, RunOptions(slots=60, policy="dqn", alloc="maxload", progress=False))
+    b = run(scn, RunOptions(slots=60, policy="dqn", alloc="lyapunov", progress=False))
     assert a.train_steps > 0
     np.testing.assert_array_equal(a.log.urgency, b.log.urgency)
     np.testing.assert_array_equal(a.log.collected_bits, b.log.collected_bits)
@@ -30,12 +34,14 @@ def test_path_layer_does_not_depend_on_the_allocator(small: Scenario) -> None:
     assert not np.array_equal(a.log.queue_bits, b.log.queue_bits)
 
 
-@pytest.mark.parametrize("alloc", ["lyapunov", "offload", "even"])
-def test_replay_reproduces_the_engine_bit_for_bit(small: Scenario, alloc: str) -> None:
-    res = run(small, RunOptions(slots=80, policy="random", alloc=alloc, progress=False))
+@pytest.mark.parametrize(("alloc", "profile"), [("lyapunov", "paper"), ("offload", "paper"), ("even", "paper"),
+                                               ("lyapunov", "authors")])
+def test_replay_reproduces_the_engine_bit_for_bit(small: Scenario, alloc: str, profile: str) -> None:
+    scn = small if profile == "paper" else profile_base(profile).with_(sensors={"count": 4000})
+    res = run(scn, RunOptions(slots=80, policy="random", alloc=alloc, progress=False))
     log = res.log
-    tr = trace_of(small, log.collected_bits, log.gain, log.uav_x_m, log.uav_y_m)
-    rep = replay(tr, small, alloc)
+    tr = trace_of(scn, log.collected_bits, log.gain, log.uav_x_m, log.uav_y_m)
+    rep = replay(tr, scn, alloc)
     np.testing.assert_array_equal(rep.mean_queue_bits, log.queue_bits.mean(axis=1))
     np.testing.assert_array_equal(rep.weighted_power_w, log.weighted_power_w)
     assert rep.processed_bits == res.books.processed_bits and rep.offloaded_bits == res.books.offloaded_bits
