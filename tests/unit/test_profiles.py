@@ -62,18 +62,22 @@ def test_a_config_may_add_values_but_not_contradict(tmp_path: Path) -> None:
         profile_scenario("nope")
 
 
-def test_cli_bad_profile_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize("command", ["sim", "up", "train"])
+def test_cli_bad_profile_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str) -> None:
     from uavmec.cli import main
 
-    assert main(["sim", "--profile", "nope", "--slots", "5", "--out", str(tmp_path / "a")]) == 2
+    slots = ["--slots", "5"] if command != "train" else []
+    assert main([command, "--profile", "nope", *slots, "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "unknown profile 'nope' (known: paper, authors)" in err
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[radio]\nnoise_dbm_per_hz = -167.0\n")
-    argv = ["sim", "--profile", "authors", "--config", str(cfg), "--slots", "5", "--out", str(tmp_path / "b")]
+    cfg.write_text("[radio]\nnoise_dbm_per_hz = -167.0\n[fleet]\ncount = 9\n")
+    argv = [command, "--profile", "authors", "--config", str(cfg), *slots, "--out", str(tmp_path / "b")]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "radio.noise_dbm_per_hz = -167.0 (profile -166.98" in err
+    assert "fleet.count = 9 (profile 6)" in err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
 @settings(max_examples=40, deadline=None)
