@@ -97,7 +97,7 @@ services:
     command: >-
       uavmec twin --run-id ${UAVMEC_RUN_ID:-compose} --connect tcp/router:7447
       --uavs ${UAVMEC_UAVS:-3} --slots ${UAVMEC_SLOTS:-1000} --seed ${UAVMEC_SEED:-0}
-      --policy ${UAVMEC_POLICY:-dqn} --alloc ${UAVMEC_ALLOC:-lyapunov} --wait-for recorder
+      --policy ${UAVMEC_POLICY:-learned} --alloc ${UAVMEC_ALLOC:-lyapunov} --wait-for recorder
       --mavlink udp:0.0.0.0:14540 --gcs udpout:${UAVMEC_GCS:-host.docker.internal:14550}
       --join-timeout ${UAVMEC_JOIN_TIMEOUT:-120} ${UAVMEC_RUN_ARGS:-} ${UAVMEC_TWIN_ARGS:-}
     extra_hosts:

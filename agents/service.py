@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from agents.autopilot import AutopilotSupervisor, BringUpOptions, Phase
+from agents.coverage import CoverageActor
 from agents.mavlink_link import FlightControllerLink
 from agents.pilot import Choice, agent_streams, decide, observation_of
 from core.choices import PolicyName
@@ -137,13 +138,18 @@ class Agent:
                                   Topic.COLLECT: "slot",
                                   Topic.ALLOC: "slot",
                                   Topic.POLICY: "step",
-                                  Topic.DONE: None}, scn.fleet.count)
+                                  Topic.DONE: None,
+                                  **({Topic.PLANNER_VIEW: "step"} if meta.policy == "learned" else {})},
+                         scn.fleet.count)
         self.streams = [agent_streams(scn.seed, uav_id)]
         self.policy: PolicyName = meta.policy
         self.net = None
         if meta.policy == "dqn":  # zero weights until the cloud's arrive (it acts only after they do)
             zeros = {n: np.zeros(shape, dtype=np.float32) for n, shape in param_shapes(scn.learning.grid).items()}
             self.net = Policy(scn.learning, scn.fleet.slots_per_step, ActingNet(zeros, scn.learning.grid), -1)
+        self.coverage = CoverageActor(uav_id, scn, meta) if meta.policy in ("learned", "coordinated") else None
+        self.follows_weights = self.net is not None or (meta.policy == "learned" and meta.learn)
+        """the cloud trains this run's network: act on the weights it broadcasts."""
         self.weights_version = -1
         self.queue = np.zeros(1, dtype=np.int64)
         self.last_alloc: Allocation | None = None
@@ -174,8 +180,16 @@ class Agent:
     # -- weights ---------------------------------------------------------------------------------
     def adopt_weights(self) -> None:
         w = self.mail.weights
-        if self.net is None or w is None or w.header.version <= self.weights_version:
+        if not self.follows_weights or w is None or w.header.version <= self.weights_version:
             return
+        if self.coverage is not None:
+            refused = self.coverage.adopt(w.payload, w.header.format, w.header.version)
+            if refused is not None:
+                self.bus.reject("schema" if "format" in refused else "range", refused)
+                return
+            self.weights_version = w.header.version
+            return
+        assert self.net is not None
         if w.header.format != RAW_FORMAT:
             self.bus.reject("schema", f"weights format {w.header.format!r}")
             return
@@ -274,11 +288,14 @@ class Agent:
         if step * self.scn.fleet.slots_per_step >= self.meta.slots:
             return False  # the final square only closes the last experience
         self.follow_cloud(step)
-        if self.net is not None:
+        if self.follows_weights:
             self.adopt_weights()
         ids = np.array([self.uav_id])
-        choice: Choice = decide(self.policy, step, seen.square, seen.obs, seen.uav_xy, ids, self.scn, self.streams,
-                                self.net, explore_on=self.meta.learn)
+        if self.coverage is not None:
+            choice = self.coverage_choice(step, seen)
+        else:
+            choice = decide(self.policy, step, seen.square, seen.obs, seen.uav_xy, ids, self.scn, self.streams,
+                            self.net, explore_on=self.meta.learn)
         self.action = int(choice.actions[0])
         target = waypoints(seen.uav_xy[ids], choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
         if self.link is not None:
@@ -298,6 +315,28 @@ class Agent:
         self.step_seen.pop(step - 1, None)
         return True
 
+    def coverage_choice(self, step: int, seen: Sensed) -> Choice:
+        """The coordinated rule or the learned planner (agents.coverage): wait for what it reads besides the
+        square (every UAV's square; the twin's PlannerView), decide, send the previous step's experience."""
+        cov = self.coverage
+        assert cov is not None
+        k = self.scn.fleet.count
+        if cov.learned:
+            what, ready = "planner view", lambda: self.mail.get(Topic.PLANNER_VIEW, step) is not None
+        else:
+            what, ready = "every UAV's square", lambda: self.mail.have(Topic.SQUARE, step, list(range(k)))
+        if not self.wait_for(ready, f"{what} of step {step}", self._twin_timeout()):
+            log.warning("agent %d: no %s of step %d, hovering through it", self.uav_id, what, step)
+            return Choice(np.array([HOVER]), None, 0.0)
+        if not cov.learned:
+            squares = np.stack([self.mail.get(Topic.SQUARE, step, j).phi() for j in range(k)])
+            return Choice(np.array([cov.coordinated(squares, seen.uav_xy)]), None, 0.0)
+        decision = cov.learned_choice(step, seen.square, seen.uav_xy, self.mail.get(Topic.PLANNER_VIEW, step))
+        self.mail.done_with(Topic.PLANNER_VIEW, step)
+        if decision.experience is not None:
+            self.bus.publish(self.keys.uav(self.uav_id, Topic.PLANNER_EXPERIENCE), decision.experience)
+        return Choice(np.array([decision.action]), None, cov.epsilon if self.meta.learn else 0.0)
+
     def cloud_live(self) -> bool:
         return "cloud" in self.bus.live()
 
@@ -315,7 +354,9 @@ class Agent:
             log.warning("agent %d: %s at path step %d", self.uav_id,
                         "the cloud serves again" if ready is not None else "no cloud: safe allocation", step)
         self.attached = ready is not None
-        if ready is not None and self.net is not None:
+        if ready is not None and self.coverage is not None and ready.epsilon is not None:
+            self.coverage.epsilon = ready.epsilon
+        if ready is not None and self.follows_weights:
             self.wait_for(lambda: (self.mail.weights is not None
                                    and self.mail.weights.header.version >= ready.weights_version)
                           or not self.cloud_live(), f"weights v{ready.weights_version}", self._timeout())
@@ -469,6 +510,8 @@ class Agent:
             self.mail.done_with(Topic.COLLECT, slot - 1)
             self.mail.done_with(Topic.ALLOC, slot - 1)
             self.mail.done_with(Topic.POLICY, step - 1)
+            if self.coverage is not None:
+                self.coverage.skip(step)
         while slot < min(step * sps, self.meta.slots):  # the rest of a step under way: hover
             self.report_pose(slot)
             self.serve_slot(slot)
@@ -503,6 +546,18 @@ def open_link(uav_id: int, scn: Scenario, mavlink: AgentMavlinkOptions) -> Fligh
     return FlightControllerLink(uav_id + 1, mavlink.fc, key, speed_m_s=speed, setpoint_rate_hz=mavlink.setpoint_rate_hz)
 
 
+def subscribe_planner_inputs(bus: Bus, uav_id: int, meta: RunMeta) -> None:
+    """What the coverage planners read besides the UAV's own square (before the agent's liveliness token:
+    the twin publishes nothing before it has every agent's): the coordinated rule every UAV's square, the
+    learned planner the twin's PlannerView."""
+    if meta.policy == "coordinated":
+        for j in range(meta.uavs):
+            if j != uav_id:
+                bus.subscribe(bus.keys.uav(j, "square"))
+    elif meta.policy == "learned":
+        bus.subscribe(bus.keys.planner_view)
+
+
 def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavlinkOptions | None = None) -> None:
     """Join a run as agent k and fly it to its end."""
     keys = bus.keys
@@ -513,6 +568,7 @@ def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavli
     bus.watch_liveliness()  # the cloud's token: whether to wait for its answers
     meta = fetch_meta(bus, opts.join_timeout_s)
     scn = scenario_of(meta)
+    subscribe_planner_inputs(bus, uav_id, meta)
     link = open_link(uav_id, scn, mavlink) if mavlink is not None and mavlink.fc else None
     autopilot = None
     try:
@@ -532,7 +588,7 @@ def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavli
         bus.announce(agent_service(uav_id))
         if start == 0:  # a fresh run starts with the cloud (the twin waits for it): see its token too
             bus.wait_live(["cloud"], opts.join_timeout_s)
-        if agent.net is not None:
+        if agent.follows_weights:
             agent.fetch_weights()
         t0 = time.monotonic()
         agent.run(start)

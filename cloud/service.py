@@ -30,15 +30,18 @@ import numpy as np
 import zenoh
 
 from cloud.ckpt_log import CheckpointLog, LogError
+from cloud.coverage_learner import CoverageLearner
 from cloud.learner import CheckpointError, Learner
-from cloud.learning import FrameChain, Transition, make_learner
+from cloud.learning import FrameChain, Transition, make_coverage_learner, make_learner
 from cloud.network import weights_payload
 from core.allocate import allocate_live, allocator_for
 from core.config import Scenario
+from core.coverage import MODEL_FORMAT
+from core.planner_file import read_run_model, write_model
 from core.qnet import RAW_FORMAT
 from protocol.codec import encode_weights
 from protocol.keys import CLOCK, Topic, agent_service
-from protocol.messages import Allocation, Experience, PolicyReady, RunMeta
+from protocol.messages import Allocation, Experience, PlannerExperience, PolicyReady, RunMeta
 from runtime.bus import Bus
 from runtime.mailbox import Mailbox
 from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
@@ -75,12 +78,19 @@ class Cloud:
             raise ValueError(f"checkpoint_every and weights_every must be >= 1: {cloud_opts}")
         self.n_uavs = scn.fleet.count
         self.keys = bus.keys
+        self.dqn = meta.policy == "dqn"
+        # the learned planner (learning on): its own learner and experience topic, weights a step late
+        self.coverage: CoverageLearner | None = None
+        self.model_meta: dict[str, object] = {}
+        if meta.policy == "learned" and meta.learn:
+            net, self.model_meta = read_run_model(meta.model, meta.model_sha256)
+            self.coverage = make_coverage_learner(scn, net)
+        self.experience_topic = Topic.PLANNER_EXPERIENCE if self.coverage is not None else Topic.EXPERIENCE
         self.mail = Mailbox(bus, {Topic.WORLD_SLOT: "slot", Topic.DONE: None,
                                   Topic.TELEMETRY: "slot",
-                                  Topic.EXPERIENCE: "step"}, self.n_uavs)
+                                  self.experience_topic: "step"}, self.n_uavs)
         self.alloc = allocator_for(scn, meta.alloc)
-        self.dqn = meta.policy == "dqn"
-        self.learning = self.dqn and meta.learn
+        self.learning = (self.dqn or self.coverage is not None) and meta.learn
         self.learner: Learner | None = make_learner(scn, cloud_opts.load_model) if self.dqn else None
         self.queue = np.zeros(self.n_uavs)
         self.frames = FrameChain()
@@ -99,7 +109,7 @@ class Cloud:
                        "alloc_s": 0.0}
 
     def _on_message(self, topic: str, msg: object) -> None:
-        if topic == Topic.EXPERIENCE:
+        if topic == self.experience_topic:
             self.start_training()
 
     def live_ids(self) -> list[int]:
@@ -120,18 +130,27 @@ class Cloud:
     def publish_weights(self, step: int) -> None:
         """The online weights, if a gradient step changed them since they were last published (or
         this cloud has published none yet) and it is a broadcast step, versioned by the path step."""
-        if self.learner is None:
+        learner = self.learner or self.coverage
+        if learner is None:
             return
-        due = step % self.copts.weights_every == 0 and self.learner.grad_steps != self.published_grad_steps
+        due = step % self.copts.weights_every == 0 and learner.grad_steps != self.published_grad_steps
         if due or self.published_version < 0:
-            self.weights_blob = encode_weights(step, weights_payload(self.learner.online), RAW_FORMAT)
+            if self.coverage is not None:
+                self.weights_blob = encode_weights(step, self.coverage.scoring_net().to_bytes(), MODEL_FORMAT)
+            else:
+                assert self.learner is not None
+                self.weights_blob = encode_weights(step, weights_payload(self.learner.online), RAW_FORMAT)
             self.bus.publish_bytes(self.keys.weights, self.weights_blob)
-            self.published_version, self.published_grad_steps = step, self.learner.grad_steps
+            self.published_version, self.published_grad_steps = step, learner.grad_steps
 
     def _train(self, msgs: list[Experience], step: int) -> None:
         """Push the experiences of step `step - 1` (UAV order) and take one gradient step (MODEL.md §1.9 6-8)."""
-        assert self.learner is not None
         ta = time.monotonic()
+        if self.coverage is not None:
+            self._train_coverage(msgs)  # type: ignore[arg-type]
+            self.timing["train_s"] += time.monotonic() - ta
+            return
+        assert self.learner is not None
         pairs = [m.arrays() for m in msgs]
         obs = np.stack([p[0] for p in pairs])
         nxt = np.stack([p[1] for p in pairs])
@@ -141,6 +160,16 @@ class Cloud:
         if loss is not None:
             self.losses.append(loss)
         self.timing["train_s"] += time.monotonic() - ta
+
+    def _train_coverage(self, msgs: list[PlannerExperience]) -> None:
+        """The learned planner's step as the engine takes it: the K transitions, then one gradient step."""
+        assert self.coverage is not None
+        pairs = [m.arrays() for m in msgs]
+        self.coverage.observe(np.stack([p[0] for p in pairs]), np.array([m.action for m in msgs], dtype=np.int64),
+                              np.array([m.reward for m in msgs], dtype=np.float64), np.stack([p[1] for p in pairs]))
+        loss = self.coverage.train_step()
+        if loss is not None:
+            self.losses.append(loss)
 
     def start_training(self, *, partial: bool = False) -> bool:
         """Begin the next gradient step in the background once its experiences are complete
@@ -155,7 +184,7 @@ class Cloud:
         if not self.learning:
             return False
         step = self.next_learn_step
-        topic = Topic.EXPERIENCE
+        topic = self.experience_topic
         live = self.live_ids()
         if partial:
             live = [i for i in live if self.mail.get(topic, step - 1, i) is not None]
@@ -177,7 +206,7 @@ class Cloud:
         """
         assert step == self.next_learn_step, (step, self.next_learn_step)
         ta = time.monotonic()
-        topic = Topic.EXPERIENCE
+        topic = self.experience_topic
         if self.opts.realtime:
             self.mail.drain()
         elif not self.mail.wait(self.start_training, self.opts.answer_timeout_s):
@@ -194,11 +223,16 @@ class Cloud:
         ta = time.monotonic()
         self.publish_weights(step)
         self.timing["weights_s"] += time.monotonic() - ta
-        grad = self.learner.grad_steps if self.learner is not None else 0
         self.bus.publish(self.keys.policy, PolicyReady(
-            step=step, weights_version=max(self.published_version, 0), grad_steps=grad,
+            step=step, weights_version=max(self.published_version, 0), grad_steps=self.grad_steps(),
             loss=self.losses[-1] if self.losses else None,
-            replay_samples=len(self.learner.memory) if self.learner is not None else 0))
+            replay_samples=len(self.learner.memory) if self.learner is not None else
+            self.coverage.size if self.coverage is not None else 0,
+            epsilon=self.coverage.cfg.eps_end if self.coverage is not None else None))
+
+    def grad_steps(self) -> int:
+        learner = self.learner or self.coverage
+        return learner.grad_steps if learner is not None else 0
 
     # -- allocation ------------------------------------------------------------------------------
     def allocate(self, slot: int) -> None:
@@ -296,7 +330,7 @@ class Cloud:
         step = min(s for s, _ in self.mail.box[Topic.WORLD_SLOT]) // sps + 1
         self.mail.done_with(Topic.WORLD_SLOT, step * sps - 1)
         self.mail.done_with(Topic.TELEMETRY, step * sps - 2)
-        self.mail.done_with(Topic.EXPERIENCE, step - 2)
+        self.mail.done_with(self.experience_topic, step - 2)
         self.next_learn_step = step
         self.counters["resumed_at_step"] = step
         log.warning("cloud: rejoins run %s at path step %d (slot %d), %.1f s after opening its session",
@@ -304,16 +338,16 @@ class Cloud:
         return step
 
     def health(self, slot: int) -> None:
-        publish_health(self.bus, {"slot": slot, "grad_steps": self.learner.grad_steps if self.learner else 0,
-                                  **self.counters})
+        publish_health(self.bus, {"slot": slot, "grad_steps": self.grad_steps(), **self.counters})
 
     def run(self, first_step: int = 0) -> None:
         """Allocate every slot from `first_step`'s first to the run's end; learn and publish the policy
         at every path step."""
         sps = self.scn.fleet.slots_per_step
         # Real time never holds the slot clock for learning: the gradient step on the experiences of
-        # step s - 1 runs in the background during step s and its weights act from step s + 1.
-        lag = 1 if self.opts.realtime else 0
+        # step s - 1 runs in the background during step s and its weights act from step s + 1. The learned
+        # planner learns so in lock-step too, as the engine does (it acts, then learns from the previous step).
+        lag = 1 if self.opts.realtime or self.coverage is not None else 0
         for slot in range(first_step * sps, self.meta.slots):
             if slot % sps == 0:
                 step = slot // sps
@@ -324,11 +358,15 @@ class Cloud:
             self.allocate(slot)
             if slot % 100 == 0:
                 self.health(slot)
-        if self.learning:  # up to the last step's transition, as the engine does
-            for step in range(max(1, self.next_learn_step), -(-self.meta.slots // sps) + 1):
+        if self.learning:  # up to the last step's transition, as the engine does (learned: its last but one)
+            last = -(-self.meta.slots // sps) + (0 if self.coverage is not None else 1)
+            for step in range(max(1, self.next_learn_step), last):
                 self.learn(step)
         if self.copts.save_model is not None and self.learner is not None:
             self.learner.save(self.copts.save_model)
+        if self.copts.save_model is not None and self.coverage is not None:
+            write_model(self.coverage.scoring_net(), self.copts.save_model,
+                        {**self.model_meta, "online_steps": self.coverage.grad_steps})  # as `uavmec sim` saves it
         if self.writer is not None:
             self.writer.join()
         self.health(self.meta.slots)
@@ -339,7 +377,8 @@ def serve_cloud(opts: ServiceOptions, bus: Bus, cloud_opts: CloudOptions | None 
     """Join a run (its meta from the twin), then allocate and learn until its last slot. A run whose
     clock already runs is joined at its next path step (a restart: `Cloud.resume`)."""
     keys = bus.keys
-    for key in (keys.world_slot, keys.done, keys.uav("*", "telemetry"), keys.uav("*", "experience")):
+    for key in (keys.world_slot, keys.done, keys.uav("*", "telemetry"), keys.uav("*", "experience"),
+                keys.uav("*", Topic.PLANNER_EXPERIENCE)):
         bus.subscribe(key)
     bus.watch_liveliness()
     meta = fetch_meta(bus, opts.join_timeout_s)

@@ -16,9 +16,9 @@ AllocatorName = Literal["lyapunov", "even", "edge", "offload", "maxload"]
 """Per-slot allocation schemes: the Lyapunov rule (P2-B) and the paper's baselines (core.lyapunov.ALLOCATORS)."""
 ALLOCATOR_NAMES: tuple[AllocatorName, ...] = get_args(AllocatorName)
 
-
-SIM_ONLY_POLICIES: frozenset[PolicyName] = frozenset({"coordinated", "learned"})
-"""Policies the in-process engine flies but the distributed runtime (`uavmec up`) does not yet."""
+DEFAULT_POLICY: PolicyName = "learned"
+"""What `uavmec sim` and `uavmec up` fly unless --policy says otherwise: the shipped learned planner
+(learning online unless --eval). The paper's runs name --policy dqn."""
 
 
 def needs_square(policy: PolicyName) -> bool:

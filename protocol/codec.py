@@ -18,6 +18,7 @@ from protocol.messages import (
     Invalid,
     Message,
     NonFinite,
+    PlannerView,
     SensorSquare,
     UrgencyMap,
     WeightsHeader,
@@ -34,7 +35,7 @@ MAX_JSON_BYTES = 64 * 1024
 MAX_GRID_JSON_BYTES = 4 * 1024 * 1024
 """Cap for messages carrying a grid (a 512 x 512 float64 grid in base64 is 2.8 MB)."""
 MAX_WEIGHTS_BYTES = 64 * 1024 * 1024
-_GRID_TYPES: tuple[type[Message], ...] = (SensorSquare, Experience, UrgencyMap)
+_GRID_TYPES: tuple[type[Message], ...] = (SensorSquare, Experience, UrgencyMap, PlannerView)
 _WEIGHTS_MAGIC = b"UMW1"
 _encoder = msgspec.json.Encoder()
 _decoders: dict[type[Message], msgspec.json.Decoder[Message]] = {}

@@ -3,6 +3,7 @@
     uavmec/<run>/meta                      RunMeta (also served by a queryable)
     uavmec/<run>/twin/slot                 WorldSlot: the slot clock, gains, urgency
     uavmec/<run>/twin/map                  UrgencyMap (coarse, for viewers and reports)
+    uavmec/<run>/twin/planner              PlannerView: what the learned planner reads besides its square
     uavmec/<run>/twin/done                 RunDone: the final books
     uavmec/<run>/uav/<k>/collect           Collection: bits uploaded to UAV k this slot
     uavmec/<run>/uav/<k>/square            SensorSquare: Phi sums of UAV k's observation square
@@ -10,6 +11,7 @@
     uavmec/<run>/uav/<k>/action            AgentAction: agent k's path-step decision
     uavmec/<run>/uav/<k>/telemetry         AgentTelemetry: queue, powers, applied decision
     uavmec/<run>/uav/<k>/experience        Experience (o, a, r, o')
+    uavmec/<run>/uav/<k>/planner-experience  PlannerExperience (the learned planner's f, a, r, f')
     uavmec/<run>/cloud/alloc               Allocation (f, p, a) for every UAV
     uavmec/<run>/cloud/policy              PolicyReady: which weights act at a path step
     uavmec/<run>/cloud/weights             weight blob (binary)
@@ -46,6 +48,7 @@ class Topic(StrEnum):
     META = "meta"
     WORLD_SLOT = "twin/slot"
     URGENCY_MAP = "twin/map"
+    PLANNER_VIEW = "twin/planner"
     DONE = "twin/done"
     COLLECT = "uav/*/collect"
     SQUARE = "uav/*/square"
@@ -53,6 +56,7 @@ class Topic(StrEnum):
     ACTION = "uav/*/action"
     TELEMETRY = "uav/*/telemetry"
     EXPERIENCE = "uav/*/experience"
+    PLANNER_EXPERIENCE = "uav/*/planner-experience"
     HANDOVER = "uav/*/handover"
     ALLOC = "cloud/alloc"
     POLICY = "cloud/policy"
@@ -64,6 +68,26 @@ class Topic(StrEnum):
         if not self.startswith("uav/*/"):
             raise ValueError(f"{self.value} is not a per-UAV topic")
         return self.value.removeprefix("uav/*/")
+
+    @property
+    def publisher(self) -> Publisher:
+        """The service that puts on this topic (an agent: only under its own `uav/<k>/`); the secure
+        profile admits no one else's puts."""
+        if self in _TWIN_UAV_TOPICS or self is Topic.META or self.startswith("twin/"):
+            return "twin"
+        return "cloud" if self.startswith("cloud/") else "agent"
+
+    @property
+    def put(self) -> bool:
+        """Whether the topic is published (put); the handover is only answered (a query)."""
+        return self is not Topic.HANDOVER
+
+
+Publisher = Literal["twin", "cloud", "agent"]
+_TWIN_UAV_TOPICS = frozenset({Topic.COLLECT, Topic.SQUARE, Topic.HANDOVER})
+"""Per-UAV topics the twin (not the agent) speaks on."""
+QUERYABLES: dict[Topic, Publisher] = {Topic.META: "twin", Topic.HANDOVER: "twin", Topic.WEIGHTS: "cloud"}
+"""The topics answered by a queryable, and who answers them."""
 
 
 def check_run_id(run_id: str) -> str:
@@ -103,6 +127,10 @@ class Keys:
     @property
     def urgency_map(self) -> str:
         return f"{self.root}/{Topic.URGENCY_MAP.value}"
+
+    @property
+    def planner_view(self) -> str:
+        return f"{self.root}/{Topic.PLANNER_VIEW.value}"
 
     @property
     def done(self) -> str:
@@ -166,7 +194,8 @@ class Keys:
 
 
 UAV_TOPICS: tuple[str, ...] = tuple(t.uav_part for t in Topic if t.startswith("uav/*/"))
-"""The per-UAV topics' last parts: collect, square, pose, action, telemetry, experience, handover."""
+"""The per-UAV topics' last parts: collect, square, pose, action, telemetry, experience, planner-experience,
+handover."""
 
 
 CLOCK = "clock"

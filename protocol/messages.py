@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.choices import AllocatorName, PolicyName
+from core.kinematics import N_ACTIONS
 from protocol.keys import MAX_UAVS, Topic
 
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -101,6 +102,10 @@ class RunMeta(Message, frozen=True, kw_only=True):
     mode: Literal["lockstep", "realtime"]
     speed: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0
     learn: bool = True
+    model: str = ""
+    """--policy learned: the planner model file the agents and the cloud start from ('' for other policies)."""
+    model_sha256: str = ""
+    """its SHA-256 (hex): a service that finds another file under that name refuses to join."""
     scenario_toml: str
     """the full scenario (core.config), as `save_scenario` writes it."""
     started_unix_ns: NonNegInt
@@ -227,6 +232,34 @@ class UrgencyMap(Message, frozen=True, kw_only=True):
         return unpack_array(self.phi, "<f4", (self.nx, self.ny)).astype(np.float64)
 
 
+class PlannerView(Message, frozen=True, kw_only=True):
+    """What the learned coverage planner (`--policy learned`, core.coverage) reads at path step `step`
+    besides its square: the coarse staleness map, where every UAV was at the previous path step (its
+    momentum), and each UAV's difference reward of the previous path step (its learning signal)."""
+
+    step: NonNegInt
+    cell_m: Annotated[float, msgspec.Meta(gt=0.0)]
+    nx: Grid
+    ny: Grid
+    phi: bytes
+    """(nx, ny) float64 little-endian: mean staleness phi of the sensors per cell (0 if empty)."""
+    prev_x_m: list[float]
+    """every UAV's position at the previous path step's decision (empty at step 0)."""
+    prev_y_m: list[float]
+    reward: list[float]
+    """each UAV's difference reward of the previous path step (core.coverage.sole_removal; empty at step 0)."""
+
+    def check(self) -> None:
+        unpack_array(self.phi, "<f8", (self.nx, self.ny))
+        if len(self.prev_x_m) > MAX_UAVS:
+            raise Invalid(f"prev_x_m must have at most {MAX_UAVS} entries")
+        _same_length(self, len(self.prev_x_m), "prev_y_m", "reward")
+
+    def grid(self) -> NDArray[np.float64]:
+        out: NDArray[np.float64] = unpack_array(self.phi, "<f8", (self.nx, self.ny)).astype(np.float64)
+        return out
+
+
 # ---------------------------------------------------------------------------------------------
 # Agent -> twin / cloud
 
@@ -290,6 +323,30 @@ class Experience(Message, frozen=True, kw_only=True):
         return o, unpack_array(self.next_obs, "<f4", shape).astype(np.float32)
 
 
+class PlannerExperience(Message, frozen=True, kw_only=True):
+    """One transition of the learned coverage planner from agent `uav_id`: the features of its 9 actions
+    at path step `step`, the action taken, its difference reward, and the features at step + 1."""
+
+    step: NonNegInt
+    uav_id: UavId
+    action: Action
+    reward: float
+    """the step's difference reward (PlannerView.reward of step + 1)."""
+    n_features: Annotated[int, msgspec.Meta(ge=1, le=64)]
+    features: bytes
+    """(9, n_features) float32 little-endian: core.coverage.features of the 9 actions."""
+    next_features: bytes
+    """likewise at step + 1."""
+
+    def check(self) -> None:
+        self.arrays()
+
+    def arrays(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        shape = (N_ACTIONS, self.n_features)
+        f = unpack_array(self.features, "<f4", shape).astype(np.float32)
+        return f, unpack_array(self.next_features, "<f4", shape).astype(np.float32)
+
+
 # ---------------------------------------------------------------------------------------------
 # Cloud -> agents
 
@@ -322,6 +379,8 @@ class PolicyReady(Message, frozen=True, kw_only=True):
     grad_steps: NonNegInt
     loss: float | None = None
     replay_samples: NonNegInt = 0
+    epsilon: Share | None = None
+    """--policy learned, learning: the exploration rate the agents act with (None: their own schedule)."""
 
 
 class WeightsHeader(Message, frozen=True, kw_only=True):
@@ -355,14 +414,15 @@ BUS_DROPPED = "bus_dropped"
 
 JSON_MESSAGES: tuple[type[Message], ...] = (RunMeta, WorldSlot, RunDone, Collection, SensorSquare, UavPose, UrgencyMap,
                                             AgentAction, AgentTelemetry, Experience, Allocation, PolicyReady,
-                                            WeightsHeader, Health, QueueHandover)
+                                            WeightsHeader, Health, QueueHandover, PlannerView, PlannerExperience)
 """Every JSON message type (one schema file each)."""
 
 TOPIC_MESSAGES: dict[Topic, type[Message]] = {
     Topic.META: RunMeta, Topic.WORLD_SLOT: WorldSlot, Topic.URGENCY_MAP: UrgencyMap, Topic.DONE: RunDone,
     Topic.COLLECT: Collection, Topic.SQUARE: SensorSquare, Topic.POSE: UavPose, Topic.ACTION: AgentAction,
     Topic.TELEMETRY: AgentTelemetry, Topic.EXPERIENCE: Experience, Topic.ALLOC: Allocation,
-    Topic.POLICY: PolicyReady, Topic.HANDOVER: QueueHandover,
+    Topic.POLICY: PolicyReady, Topic.HANDOVER: QueueHandover, Topic.PLANNER_VIEW: PlannerView,
+    Topic.PLANNER_EXPERIENCE: PlannerExperience,
 }
 """The message every JSON topic of a run carries (the one topic -> message table). `health/<service>`
 carries Health; `cloud/weights` carries a binary blob (WeightsHeader + payload, `protocol.codec`)."""

@@ -24,6 +24,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -33,6 +34,7 @@ from core.channel import cloud_distance_m
 from core.choices import AllocatorName, PolicyName, needs_square
 from core.config import Scenario, dumps_toml, scenario_to_dict
 from core.kinematics import HOVER, waypoints
+from core.planner_file import read_model
 from protocol.codec import encode
 from protocol.keys import CLOCK, Topic, agent_service
 from protocol.messages import (
@@ -54,6 +56,7 @@ from twin import world as w
 from twin.fleet import VehicleFleet
 from twin.ledger import QueueLedger
 from twin.mavlink_bridge import TwinMavlink, TwinMavlinkOptions
+from twin.planner_feed import PlannerFeed
 
 log = logging.getLogger("uavmec.twin")
 MAP_CELL_M = 10.0
@@ -67,12 +70,21 @@ class RunSpec:
     policy: PolicyName = "dqn"
     alloc: AllocatorName = "lyapunov"
     learn: bool = True
+    model: Path | None = None
+    """--policy learned: the planner model file the run flies (RunMeta names it for the agents and the cloud)."""
 
 
 def run_meta(scn: Scenario, spec: RunSpec, opts: ServiceOptions) -> RunMeta:
+    """The run's metadata; a learned run's model file is read here, so a bad one stops the twin with one line."""
+    model, digest = "", ""
+    if spec.policy == "learned":
+        if spec.model is None:
+            raise ValueError("--policy learned needs the planner model file (RunSpec.model)")
+        model, digest = str(spec.model.resolve()), read_model(spec.model)[2]
     return RunMeta(run_id=opts.run_id, uavmec_version=__version__, seed=scn.seed, uavs=scn.fleet.count,
                    slots=spec.slots, policy=spec.policy, alloc=spec.alloc,
                    mode="realtime" if opts.realtime else "lockstep", speed=opts.speed, learn=spec.learn,
+                   model=model, model_sha256=digest,
                    scenario_toml=dumps_toml(scenario_to_dict(scn)), started_unix_ns=time.time_ns())
 
 
@@ -99,6 +111,7 @@ class Twin:
         self.slot_period_s = scn.slot_s / opts.speed
         self.skipped = 0
         self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0}
+        self.feed = PlannerFeed() if spec.policy == "learned" else None
         self.t0 = time.monotonic()
         self.mav: TwinMavlink | None = None
         self.fleet = VehicleFleet(self.state.uav_xy) if follow_vehicles else None
@@ -201,6 +214,9 @@ class Twin:
 
     # -- one path step ---------------------------------------------------------------------------
     def publish_squares(self, step: int) -> None:
+        """Every agent its square of path step `step` (and, --policy learned, the PlannerView first)."""
+        if self.feed is not None:
+            self.bus.publish(self.keys.planner_view, self.feed.view(self.static, self.state, step))
         xy = self.state.uav_xy
         learn = self.scn.learning
         if needs_square(self.spec.policy):

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from core.choices import ALLOCATOR_NAMES, POLICIES, SIM_ONLY_POLICIES
+from core.choices import ALLOCATOR_NAMES, DEFAULT_POLICY, POLICIES
 from core.config import ConfigError, Scenario, load_scenario
 from runtime.service import CONNECT_TIMEOUT_S, ServiceError, ServiceOptions
 
@@ -31,7 +31,9 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--uavs", type=int, help="K, number of UAVs (default 9)")
     p.add_argument("--slots", type=int, default=10_000, help="system slots to run (default 10000)")
     p.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side: 2 (M=168) or 3 (M=252)")
-    p.add_argument("--policy", choices=POLICIES, default="dqn")
+    p.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY,
+                   help=f"path planner (default {DEFAULT_POLICY}: the shipped learned planner, learning online unless "
+                        "--eval; dqn: the paper's)")
     p.add_argument("--alloc", choices=ALLOCATOR_NAMES, default="lyapunov")
     p.add_argument("--V", type=float, help="Lyapunov penalty weight V, bits^2/W (default 6e9)")
     p.add_argument("--gamma", type=float, help="DQN discount g_disc (default 0.8)")
@@ -167,14 +169,15 @@ def _service_setup(*, torch: bool = True) -> None:
 def cmd_twin(args: argparse.Namespace) -> int:
     from twin.mavlink_bridge import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
+    from uavmec.planner_model import DEFAULT_MODEL
 
-    _sim_only_refused(args.policy)
     if args.fleet_from_autopilots and (args.mavlink or args.gcs):
         raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
                          "--gcs (the twin's simulated flight controllers)")
     _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
-    spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval)
+    model = (args.load_model or DEFAULT_MODEL) if args.policy == "learned" else None
+    spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval, model=model)
     mavlink = TwinMavlinkOptions(listen=args.mavlink, gcs=args.gcs, key_file=args.mavlink_key)
     opts, bus = _open_bus(args, "twin")
     with bus:
@@ -235,14 +238,7 @@ def cmd_planner_report(args: argparse.Namespace) -> int:
     return report(load_scenario(args.config) if args.config else Scenario(), args)
 
 
-def _sim_only_refused(policy: str) -> None:
-    if policy in SIM_ONLY_POLICIES:
-        raise ValueError(f"--policy {policy} flies in `uavmec sim` only so far; the distributed runtime flies dqn, "
-                         "random, greedy and hover (docs/planner.md)")
-
-
 def cmd_up(args: argparse.Namespace) -> int:
-    _sim_only_refused(args.policy)
     from uavmec.preflight import check_up
 
     if args.sitl is not None:
@@ -250,8 +246,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
         check_sitl(args.sitl, args.sitl_speedup, gcs=args.gcs)
 
-    check_up(load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key, gcs=args.gcs,
-             record=args.record, out=args.out, connect=args.connect, connect_timeout_s=args.connect_timeout)
+    check_up(policy=args.policy, load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key,
+             gcs=args.gcs, record=args.record, out=args.out, connect=args.connect,
+             connect_timeout_s=args.connect_timeout)
     from uavmec.launcher import UpOptions, final_line, up
     from uavmec.options import options_from_args
 

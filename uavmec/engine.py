@@ -19,22 +19,22 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from agents.pilot import AgentStreams, Choice, agent_streams, decide, observation_of
-from cloud.coverage_learner import CoverageLearner, CoverageTraining
-from cloud.learning import FrameChain, Transition, make_learner
+from cloud.coverage_learner import CoverageLearner
+from cloud.learning import FrameChain, Transition, make_coverage_learner, make_learner
 from cloud.network import acting_params
 from core.allocate import Allocate, allocate_and_serve, allocator_for
 from core.arrays import FloatArray
 from core.books import Books
 from core.choices import needs_square
 from core.config import Scenario
-from core.coverage import COARSE_CELL_M, ScoringNet, coordinated_actions, learned_actions, sole_removal
+from core.coverage import ScoringNet, coordinated_actions, learned_actions
 from core.edge import QueueStep
 from core.kinematics import waypoints
 from core.lyapunov import SlotAllocation
 from core.qnet import ActingNet, Policy
 from core.reward import path_step_reward
-from core.streams import Stream, rng, torch_seed
 from twin import world as w
+from twin.planner_feed import coarse_map, step_rewards
 from uavmec.options import RunOptions
 from uavmec.planner_model import load_planner, save_planner
 from uavmec.runlog import RunLog
@@ -173,11 +173,7 @@ class CoveragePlanner:
         if opts.policy == "learned":
             self.net, self.meta = load_planner(opts.load_model)
             if opts.learn:
-                # online from a trained model: learn from the first full minibatch on
-                self.learner = CoverageLearner(CoverageTraining(warmup=128),
-                                               init_seed=torch_seed(scn.seed, Stream.LEARNER_INIT),
-                                               rng=rng(scn.seed, Stream.LEARNER_SAMPLING))
-                self.learner.load_scoring(self.net)
+                self.learner = make_coverage_learner(scn, self.net)
         self.prev_xy: FloatArray | None = None
         self.pending: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None
         self.rewards: FloatArray | None = None
@@ -194,7 +190,7 @@ class CoveragePlanner:
             return Choice(coordinated_actions(square, xy, self.scn, [a.policy for a in agents]), None, 0.0)
         assert self.net is not None
         eps = self.learner.cfg.eps_end if self.learner is not None else 0.0
-        coarse = w.urgency_grid(static, state, COARSE_CELL_M)
+        coarse = coarse_map(static, state)
         ids = np.arange(len(xy))
         scored = learned_actions(self.net, square, xy, self.prev_xy, ids, coarse, self.scn, eps,
                                  [a.exploration for a in agents])
@@ -213,9 +209,7 @@ class CoveragePlanner:
         """After a path step's slots: the learned planner's rewards of that step."""
         if self.learner is None:
             return
-        f, cov = static.field, state.coverage
-        self.rewards = sole_removal(f.x_m, f.y_m, cov.sensor, cov.uav, phi_start, state.sensors.staleness, slots,
-                                    state.uav_xy, self.scn.fleet.coverage_radius_m, len(state.uav_xy))
+        self.rewards = step_rewards(static, phi_start, state, slots)
 
     def finish(self, save_model: Path | None) -> None:
         if save_model is not None and self.net is not None:

@@ -123,8 +123,8 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
         twin.append("--eval")
     cloud = ["cloud", *run_id, *mode, *endpoint_args[1], "--checkpoint", str(opts.out / "cloud.ckpt"),
              "--checkpoint-every", str(opts.checkpoint_every), "--weights-every", str(opts.weights_every)]
-    if r.load_model is not None:
-        cloud += ["--load-model", str(r.load_model)]
+    if r.load_model is not None:  # the learned planner's model: the twin names it in RunMeta for the others
+        (twin if r.policy == "learned" else cloud).extend(["--load-model", str(r.load_model)])
     if r.save_model is not None:
         cloud += ["--save-model", str(r.save_model)]
     if opts.record is not None:  # the run starts once the recorder hears everything
@@ -287,8 +287,8 @@ def sigterm_interrupts() -> Iterator[None]:
 
 def preflight(opts: UpOptions) -> None:
     """Check what `up` can before it starts anything (`uavmec.preflight.check_up`)."""
-    check_up(load_model=opts.run.load_model, save_model=opts.run.save_model, mavlink_key=opts.mavlink_key,
-             gcs=opts.gcs, record=opts.record, out=opts.out, connect=opts.connect,
+    check_up(policy=opts.run.policy, load_model=opts.run.load_model, save_model=opts.run.save_model,
+             mavlink_key=opts.mavlink_key, gcs=opts.gcs, record=opts.record, out=opts.out, connect=opts.connect,
              connect_timeout_s=opts.connect_timeout_s)
 
 

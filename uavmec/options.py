@@ -10,7 +10,7 @@ import argparse
 from dataclasses import dataclass
 from pathlib import Path
 
-from core.choices import ALLOCATOR_NAMES, POLICIES, AllocatorName, PolicyName
+from core.choices import ALLOCATOR_NAMES, DEFAULT_POLICY, POLICIES, AllocatorName, PolicyName
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,8 @@ class RunOptions:
 
     slots: int = 10_000
     """system slots to run (the paper's runs: 10000, or 3000 for Fig. 5)."""
-    policy: PolicyName = "dqn"
+    policy: PolicyName = DEFAULT_POLICY
+    """the path planner (the shipped learned planner unless told; the paper's runs name dqn)."""
     alloc: AllocatorName = "lyapunov"
     """a key of core.lyapunov.ALLOCATORS."""
     learn: bool = True

@@ -116,11 +116,35 @@ def check_locators(locators: Iterable[str]) -> list[str]:
     return [p for loc in locators for p in check_locator(loc)]
 
 
-def check_up(*, load_model: Path | None, save_model: Path | None, mavlink_key: Path | None, gcs: str | None,
-             record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float) -> None:
+def check_model(policy: str, path: Path | None) -> list[str]:
+    """--load-model: readable, and (--policy learned, also the shipped default) a planner model this version
+    flies; a planner model given to the DQN is named as such."""
+    problems = check_file("--load-model", path)
+    if problems:
+        return problems
+    from core.coverage import MODEL_MAGIC
+    from core.planner_file import read_model
+
+    if policy == "learned":
+        from uavmec.planner_model import DEFAULT_MODEL
+
+        try:
+            read_model(path or DEFAULT_MODEL)
+        except ValueError as err:
+            return [f"--load-model: {err}" if path is not None else str(err)]
+    elif path is not None:
+        with open(path, "rb") as fh:
+            if fh.read(len(MODEL_MAGIC)) == MODEL_MAGIC:
+                return [f"--load-model {path}: a learned planner model (`uavmec train`); it flies with --policy "
+                        f"learned, not --policy {policy}"]
+    return []
+
+
+def check_up(*, policy: str, load_model: Path | None, save_model: Path | None, mavlink_key: Path | None,
+             gcs: str | None, record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float) -> None:
     """What `uavmec up` checks before it starts anything: files (model, key, outputs), MAVLink URLs,
     endpoints; PreflightError with one line per problem."""
-    problems = [*check_file("--load-model", load_model), *check_output_dir("--save-model", save_model),
+    problems = [*check_model(policy, load_model), *check_output_dir("--save-model", save_model),
                 *check_key_file(mavlink_key), *check_udp_url("--gcs", gcs),
                 *check_output_dir("--record", record), *check_output_dir("--out", out / "summary.json")]
     if connect_timeout_s <= 0:

@@ -7,9 +7,10 @@ allows:
 - everyone: to subscribe, query and watch liveliness under `uavmec/**`, and to receive what others
   were allowed to publish;
 - each service: to publish (put), declare its liveliness token and answer queries only under its
-  own keys: agent k under `uav/k/{action,telemetry,experience,pose}` and `health/agent-k`; the cloud
-  under `cloud/**` (allocations, policy, weights); the twin under `meta`, `twin/**` and the twin's
-  per-UAV keys `uav/*/{collect,square}`.
+  own keys, the topics `protocol.keys.Topic.publisher` gives it: agent k under its own `uav/k/...`
+  (action, telemetry, experience, planner-experience, pose) and `health/agent-k`; the cloud under
+  `cloud/...` (allocations, policy, weights; it answers weight queries); the twin `meta`, `twin/...` and
+  the twin's per-UAV keys `uav/*/{collect,square}` (it answers meta and handover queries).
 So an agent cannot speak for another UAV, and only the cloud can publish allocations and weights: a
 forbidden put is dropped by the router and never delivered.
 """
@@ -22,10 +23,9 @@ import secrets
 from pathlib import Path
 from typing import Any
 
-from protocol.keys import CLOCK, agent_service
+from protocol.keys import CLOCK, QUERYABLES, Topic, agent_service
 
 OBSERVER = "observer"
-AGENT_TOPICS = ("action", "telemetry", "experience", "pose")
 MEET = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
 
 
@@ -36,15 +36,16 @@ def service_users(uavs: int) -> list[str]:
 def own_keys(user: str) -> tuple[list[str], list[str]]:
     """(keys `user` may put under, keys it may answer queries on), for any run id."""
     run = "uavmec/*"
-    if user == "twin":
-        return [f"{run}/meta", f"{run}/twin/**", f"{run}/uav/*/collect", f"{run}/uav/*/square",
-                f"{run}/health/twin"], [f"{run}/meta", f"{run}/uav/*/handover"]
-    if user == "cloud":
-        return [f"{run}/cloud/**", f"{run}/health/cloud"], [f"{run}/cloud/**"]
-    if user.startswith("agent-"):
-        k = user.removeprefix("agent-")
-        return [f"{run}/uav/{k}/{t}" for t in AGENT_TOPICS] + [f"{run}/health/{user}"], []
-    return [], []
+    role = "agent" if user.startswith("agent-") else user
+    if role not in ("twin", "cloud", "agent"):
+        return [], []
+    own = user.removeprefix("agent-") if role == "agent" else "*"  # agent k: its own uav/k/ only
+
+    def key(t: Topic) -> str:
+        return f"{run}/{t.value.replace('uav/*/', f'uav/{own}/')}"
+
+    puts = [key(t) for t in Topic if t.publisher == role and t.put] + [f"{run}/health/{user}"]
+    return puts, [key(t) for t, who in QUERYABLES.items() if who == role]
 
 
 def access_control(users: list[str]) -> dict[str, Any]:

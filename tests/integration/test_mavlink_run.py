@@ -139,9 +139,10 @@ def listener() -> Iterator[Listener]:
 def test_ground_station_sees_every_vehicle_and_the_chosen_actions(tmp_path: Path, listener: Listener) -> None:
     k, slots = 3, 60
     up, sim = tmp_path / "up", tmp_path / "sim"
-    subprocess.run(_up_argv(up, k, slots, "--gcs", f"udpout:127.0.0.1:{listener.port}"), check=True, cwd=REPO,
-                   env=_env(), timeout=240, capture_output=True)
-    _sim(sim, k, slots)
+    planner = ("--policy", "learned")  # the default planner: its actions are what the setpoints fly
+    subprocess.run(_up_argv(up, k, slots, *planner, "--gcs", f"udpout:127.0.0.1:{listener.port}"), check=True,
+                   cwd=REPO, env=_env(), timeout=240, capture_output=True)
+    _sim(sim, k, slots, *planner)
     time.sleep(0.3)  # the last datagrams
     _same_run(sim, up)  # MAVLink in the loop changes nothing (lock-step)
 

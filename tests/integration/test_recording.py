@@ -68,7 +68,9 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Live:
     out = tmp_path_factory.mktemp("live")
     scn = Scenario().with_(fleet={"count": K}, seed=7)
     path = out / "run.mcap"
-    summary = up(scn, UpOptions(run=RunOptions(slots=SLOTS, progress=False), out=out, record=path, timeout_s=300))
+    # the default planner (learned, learning online): its PlannerView and PlannerExperience are recorded too
+    summary = up(scn, UpOptions(run=RunOptions(slots=SLOTS, policy="learned", progress=False), out=out, record=path,
+                                timeout_s=300))
     return Live(out, path, summary, scn)
 
 
@@ -120,10 +122,10 @@ def test_expected_channels_and_message_counts_per_slot(live: Live) -> None:
     maps = len(range(0, STEPS, MAP_EVERY)) + 1  # every MAP_EVERY path steps from step 0, and the final one
     expected = {f"{r}meta": 1, f"{r}twin/slot": SLOTS, f"{r}cloud/alloc": SLOTS, f"{r}twin/done": 1,
                 f"{r}twin/map": maps, f"{r}cloud/policy": STEPS, foxglove.SCENE_TOPIC: SLOTS,
-                foxglove.GRID_TOPIC: maps}
+                foxglove.GRID_TOPIC: maps, f"{r}twin/planner": STEPS + 1}  # with every step's squares
     for k in range(K):
         expected |= {f"{r}uav/{k}/collect": SLOTS, f"{r}uav/{k}/telemetry": SLOTS, f"{r}uav/{k}/square": STEPS + 1,
-                     f"{r}uav/{k}/action": STEPS, f"{r}uav/{k}/experience": STEPS,
+                     f"{r}uav/{k}/action": STEPS, f"{r}uav/{k}/planner-experience": STEPS - 1,  # from step 1
                      foxglove.LOCATION_TOPIC.format(k=k): SLOTS}
     for topic, n in expected.items():
         assert counts[topic] == n, topic
@@ -153,7 +155,7 @@ def test_log_time_is_wall_clock_and_publish_time_simulated(live: Live) -> None:
         tau_ns = live.scn.slot_s * 1e9
         if ch.topic in (f"{r}twin/slot", f"{r}cloud/alloc") or ch.topic.endswith(("/telemetry", "/collect")):
             assert m.publish_time == round((body["slot"] + 1) * tau_ns)
-        elif ch.topic.endswith(("/square", "/action", "/experience", "/policy")):
+        elif ch.topic.endswith(("/square", "/action", "/experience", "/policy", "/planner")):
             assert m.publish_time == round(body["step"] * SPS * tau_ns)
         elif ch.topic == f"{r}twin/done":
             assert m.publish_time == round(SLOTS * tau_ns)

@@ -45,14 +45,16 @@ def test_only_the_owner_may_publish(tmp_path: Path) -> None:
         cloud = _client(locator, prof.client_extra("cloud"))
         twin = _client(locator, prof.client_extra("twin"))
         # forbidden: another UAV's keys, the cloud's keys, the twin's per-UAV keys
-        for key in ("uav/0/action", "uav/0/telemetry", Topic.ALLOC, Topic.WEIGHTS, "uav/1/collect",
-                    Topic.WORLD_SLOT, "health/cloud"):
+        for key in ("uav/0/action", "uav/0/telemetry", "uav/0/planner-experience", Topic.ALLOC, Topic.WEIGHTS,
+                    "uav/1/collect", Topic.WORLD_SLOT, Topic.PLANNER_VIEW, "health/cloud"):
             agent1.put(f"uavmec/r/{key}", b"forbidden")
         twin.put("uavmec/r/cloud/alloc", b"forbidden")
         cloud.put("uavmec/r/uav/1/action", b"forbidden")
         # allowed, in order on each session: the agent's own keys, the cloud's, the twin's
         agent1.put("uavmec/r/uav/1/action", b"ok")
+        agent1.put("uavmec/r/uav/1/planner-experience", b"ok")
         twin.put("uavmec/r/uav/1/collect", b"ok")
+        twin.put("uavmec/r/twin/planner", b"ok")
         cloud.put("uavmec/r/cloud/alloc", b"ok")
         for s in (agent1, twin):
             s.put(f"uavmec/r/{'uav/1/telemetry' if s is agent1 else 'twin/slot'}", b"ok")
@@ -66,8 +68,9 @@ def test_only_the_owner_may_publish(tmp_path: Path) -> None:
         while not any(v == b"fin" for _, v in got) and not deadline.wait(0.05):
             pass
         keys_ok = sorted(k for k, v in got if v == b"ok")
-        assert keys_ok == ["uavmec/r/cloud/alloc", "uavmec/r/twin/slot", "uavmec/r/uav/1/action",
-                           "uavmec/r/uav/1/collect", "uavmec/r/uav/1/telemetry"], got
+        assert keys_ok == ["uavmec/r/cloud/alloc", "uavmec/r/twin/planner", "uavmec/r/twin/slot",
+                           "uavmec/r/uav/1/action", "uavmec/r/uav/1/collect", "uavmec/r/uav/1/planner-experience",
+                           "uavmec/r/uav/1/telemetry"], got
         assert not [k for k, v in got if v == b"forbidden"], got
         # a wrong password does not get in
         wrong = prof.client_extra("agent-1")
@@ -82,7 +85,8 @@ def test_only_the_owner_may_publish(tmp_path: Path) -> None:
 
 
 def test_secure_run_agrees_with_sim(tmp_path: Path) -> None:
-    args = ["--uavs", "2", "--slots", "40", "--seed", "3", "--no-pictures", "--quiet"]
+    # the learned planner learning online: its PlannerView and PlannerExperience topics are admitted too
+    args = ["--uavs", "2", "--slots", "40", "--seed", "3", "--policy", "learned", "--no-pictures", "--quiet"]
     from uavmec.cli import main
 
     assert main(["sim", *args, "--out", str(tmp_path / "sim")]) == 0

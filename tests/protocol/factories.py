@@ -28,6 +28,8 @@ from protocol.messages import (
     Experience,
     Health,
     Message,
+    PlannerExperience,
+    PlannerView,
     PolicyReady,
     QueueHandover,
     RunDone,
@@ -157,6 +159,23 @@ def experience(**kw: Any) -> Experience:
     return Experience(**{**fields, **kw})
 
 
+def planner_view(**kw: Any) -> PlannerView:
+    nx, ny = int(kw.get("nx", 30)), int(kw.get("ny", 20))
+    phi = rng().gamma(2.0, 8.0, size=(nx, ny))
+    xs, ys = uav_positions()
+    fields: dict[str, Any] = dict(step=123, cell_m=20.0, nx=nx, ny=ny, phi=pack_array(phi, "<f8"), prev_x_m=xs,
+                                  prev_y_m=ys, reward=[float(v) for v in rng().exponential(40.0, size=K)])
+    return PlannerView(**{**fields, **kw})
+
+
+def planner_experience(**kw: Any) -> PlannerExperience:
+    n = int(kw.get("n_features", 9))
+    f = rng().random((2, 9, n), dtype=np.float32)
+    fields: dict[str, Any] = dict(step=123, uav_id=1, action=4, reward=37.5, n_features=n,
+                                  features=pack_array(f[0], "<f4"), next_features=pack_array(f[1], "<f4"))
+    return PlannerExperience(**{**fields, **kw})
+
+
 def allocation(**kw: Any) -> Allocation:
     live = [True] * K
     live[4] = False
@@ -196,7 +215,7 @@ FACTORIES: dict[type[Message], Callable[..., Message]] = {
     RunMeta: run_meta, WorldSlot: world_slot, RunDone: run_done, Collection: collection, SensorSquare: sensor_square,
     UavPose: uav_pose, UrgencyMap: urgency_map, AgentAction: agent_action, AgentTelemetry: agent_telemetry,
     Experience: experience, Allocation: allocation, PolicyReady: policy_ready, WeightsHeader: weights_header,
-    Health: health, QueueHandover: queue_handover,
+    Health: health, QueueHandover: queue_handover, PlannerView: planner_view, PlannerExperience: planner_experience,
 }
 PER_UAV: tuple[type[Message], ...] = tuple(c for c in JSON_MESSAGES if "uav_id" in c.__struct_fields__)
 """Message types about one UAV (they carry `uav_id`)."""

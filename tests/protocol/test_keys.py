@@ -82,7 +82,8 @@ def test_per_uav_keys(keys: Keys, topic: str) -> None:
 
 
 def test_uav_topics() -> None:
-    assert UAV_TOPICS == ("collect", "square", "pose", "action", "telemetry", "experience", "handover")
+    assert UAV_TOPICS == ("collect", "square", "pose", "action", "telemetry", "experience", "planner-experience",
+                          "handover")
 
 
 def test_uav_of_and_topic_of_parse_every_per_uav_key(keys: Keys) -> None:

@@ -164,8 +164,11 @@ def test_bad_planner_model_is_one_line_in_sim(tmp_path: Path, capsys: pytest.Cap
                  "--out", str(tmp_path / "o"), "--quiet"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and str(bad) in err and len(err.splitlines()) == 1
-    code = main(["up", "--uavs", "3", "--slots", "10", "--policy", "learned", "--out", str(tmp_path / "u")])
-    assert code == 2 and "sim" in capsys.readouterr().err
+    code = main(["up", "--uavs", "3", "--slots", "10", "--policy", "learned", "--load-model", str(bad), "--out",
+                 str(tmp_path / "u")])  # refused before any process starts
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and str(bad) in err and "truncated" in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "u" / "logs").exists()
 
 
 DQN_PIN = "172185d090210b448f82409397cdc724de2c519e649079a98dc5330ddce118f2"

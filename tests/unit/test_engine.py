@@ -67,19 +67,19 @@ def test_same_command_twice_same_files(tmp_path: Path) -> None:
 
 def test_save_load_and_evaluate(tmp_path: Path) -> None:
     model = tmp_path / "m.pt"
-    trained = _sim(tmp_path / "t", "--no-pictures", "--save-model", str(model))
+    trained = _sim(tmp_path / "t", "--policy", "dqn", "--no-pictures", "--save-model", str(model))
     assert model.stat().st_size > 1_000_000 and trained["learn"] is True
-    ev = _sim(tmp_path / "e", "--no-pictures", "--load-model", str(model), "--eval")
+    ev = _sim(tmp_path / "e", "--policy", "dqn", "--no-pictures", "--load-model", str(model), "--eval")
     assert ev["learn"] is False and ev["train_steps"] == trained["train_steps"]  # nothing more trained
-    again = _sim(tmp_path / "e2", "--no-pictures", "--load-model", str(model), "--eval")
+    again = _sim(tmp_path / "e2", "--policy", "dqn", "--no-pictures", "--load-model", str(model), "--eval")
     assert ev["mean_urgency"] == again["mean_urgency"]
 
 
 def test_bad_invocations_are_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["sim", "--slots", "5", "--eval", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert main(["sim", "--policy", "dqn", "--slots", "5", "--eval", "--out", str(tmp_path / "x"), "--quiet"]) == 2
     assert "needs --load-model" in capsys.readouterr().err
-    assert main(["sim", "--slots", "5", "--load-model", str(tmp_path / "none.pt"), "--out", str(tmp_path / "y"),
-                 "--quiet"]) == 2
+    assert main(["sim", "--policy", "dqn", "--slots", "5", "--load-model", str(tmp_path / "none.pt"), "--out",
+                 str(tmp_path / "y"), "--quiet"]) == 2
     assert "none.pt" in capsys.readouterr().err
     bad = tmp_path / "bad.toml"
     bad.write_text("[sensors]\nrate_min_bits = -1\n")

@@ -52,3 +52,27 @@ def test_bad_actions_are_refused() -> None:
         env.step({"uav_0": 0})
     with pytest.raises(ValueError, match=r"0\.\.8"):
         env.step({"uav_0": 0, "uav_1": 9, "uav_2": 0})
+
+
+@pytest.mark.parametrize("policy", ["learned", "coordinated"])
+def test_coverage_planners_drive_the_env_as_the_engine_flies_them(policy: str) -> None:
+    """`env.step(env.planner_actions(p))` gives `uavmec sim --policy p --eval`'s run, slot for slot."""
+    slots = 60
+    ref = run(SMALL, RunOptions(slots=slots, policy=policy, learn=False, progress=False))  # type: ignore[arg-type]
+    env = UavMecParallelEnv(SMALL, max_slots=slots, observation="coverage")
+    obs, _ = env.reset(seed=SMALL.seed)
+    assert obs["uav_0"].shape == (9, 9) and obs["uav_0"].dtype == np.float32
+    urgency: list[float] = []
+    diff: list[float] = []
+    while env.agents:
+        obs, _, _, _, info = env.step(env.planner_actions(policy))  # type: ignore[arg-type]
+        urgency += info["uav_0"]["urgency"]
+        diff.append(sum(info[f"uav_{k}"]["difference_reward"] for k in range(3)))
+    np.testing.assert_array_equal(np.array(urgency), ref.log.urgency)
+    assert min(diff) >= 0 and max(diff) > 0  # staleness removed from sensors one UAV alone covers
+
+
+def test_coverage_observation_conforms_to_the_api() -> None:
+    parallel_api_test(UavMecParallelEnv(SMALL, max_slots=30, observation="coverage"), num_cycles=5)
+    with pytest.raises(ValueError, match="observation"):
+        UavMecParallelEnv(SMALL, observation="pixels")  # type: ignore[arg-type]
