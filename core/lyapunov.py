@@ -54,13 +54,13 @@ All functions are vectorized over the fleet axis K; arrays are float64, shape (K
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import lambertw
 
 from core.arrays import FloatArray
 from core.channel import offload_bits
@@ -223,6 +223,15 @@ def _psi_u(u: FloatArray) -> FloatArray:
     return np.where(near, series, u + np.expm1(-u))
 
 
+@functools.cache
+def _lambertw() -> Callable[..., Any]:
+    """scipy.special.lambertw, imported on first use: the agents' fallback rule (P3-A) never needs it,
+    and scipy.special took a fifth of an agent's start-up."""
+    from scipy.special import lambertw
+
+    return lambertw
+
+
 def _u_of_m(m: FloatArray) -> FloatArray:
     """u = ln(1 + x) with psi(x) = m, for m >= 0 (u = inf where m is huge), shape of m.
 
@@ -232,7 +241,7 @@ def _u_of_m(m: FloatArray) -> FloatArray:
     the inverse series s + s^2/6 + s^3/36, s = sqrt(2m), on the series-accurate psi.
     """
     neg_t = -1.0 - m  # exactly -(m + 1), and W - neg_t exactly (m + 1) + W
-    u: FloatArray = lambertw(-np.exp(neg_t)).real - neg_t
+    u: FloatArray = _lambertw()(-np.exp(neg_t)).real - neg_t
     small = m < _M_SMALL
     if small.any():
         ms = np.maximum(m[small], _M_TINY)
