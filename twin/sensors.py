@@ -371,9 +371,10 @@ def recover(field: SensorField, state: SensorState, old: Coverage, new: Coverage
     if rates is not None:  # regional rates (the cap never binds, config.Scenario checks it)
         assert field.region is not None
         drawn = rates.drawn_cum.copy()
-        drawn[leaving] = rates.cum[field.region[leaving]]
-        bits = rng.poisson(rates.cum[field.region[todo]] - drawn[todo]).astype(np.int64)
-        drawn[todo] = rates.cum[field.region[todo]]
+        drawn[leaving] = rates.cum.take(field.region.take(leaving))
+        now_cum = rates.cum.take(field.region.take(todo))
+        bits = rng.poisson(now_cum - drawn.take(todo)).astype(np.int64)
+        drawn[todo] = now_cum
         rates = rates._replace(drawn_cum=drawn)
     elif field.cap_inert:
         bits = np.minimum(rng.poisson(field.rate_bits[todo] * n), cap_bits * n).astype(np.int64)
