@@ -108,7 +108,8 @@ class Store:
         if len(envs) > 1:
             each = "; ".join(f"{n} in [{describe(json.loads(e))}]" for e, n in envs.most_common())
             self.say(f"store: the {len(outs)} results in {self.dir} come from {len(envs)} float environments ({each}): "
-                     "they may differ in their last bits from a run in one environment (MODEL.md §2.4)")
+                     "they may differ in their last bits from a run in one environment (UAVMEC_PORTABLE_FLOATS=1 on "
+                     "every machine gives one)")
 
     def report_stale(self) -> None:
         """One console line per reason a stored result was not used."""
