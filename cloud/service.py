@@ -82,6 +82,8 @@ class Cloud:
         # the learned planner (learning on): its own learner and experience topic, weights a step late
         self.coverage: CoverageLearner | None = None
         self.model_meta: dict[str, object] = {}
+        self.coverage_ids: list[int] = []
+        """the UAVs whose experiences the learned planner's n-step window holds."""
         if meta.policy == "learned" and meta.learn:
             net, self.model_meta = read_run_model(meta.model, meta.model_sha256)
             self.coverage = make_coverage_learner(scn, net)
@@ -162,8 +164,15 @@ class Cloud:
         self.timing["train_s"] += time.monotonic() - ta
 
     def _train_coverage(self, msgs: list[PlannerExperience]) -> None:
-        """The learned planner's step as the engine takes it: the K transitions, then one gradient step."""
+        """The learned planner's step as the engine takes it: the K transitions, then one gradient step.
+
+        Its n-step returns follow each UAV over consecutive steps: when the UAVs that answered change (an
+        agent gone or back), the unfinished window is dropped, as between two episodes."""
         assert self.coverage is not None
+        ids = [m.uav_id for m in msgs]
+        if ids != self.coverage_ids:
+            self.coverage.end_episode()
+            self.coverage_ids = ids
         pairs = [m.arrays() for m in msgs]
         self.coverage.observe(np.stack([p[0] for p in pairs]), np.array([m.action for m in msgs], dtype=np.int64),
                               np.array([m.reward for m in msgs], dtype=np.float64), np.stack([p[1] for p in pairs]))
