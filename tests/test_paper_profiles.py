@@ -18,6 +18,7 @@ from uavmec.paper import jobs as jb
 from uavmec.paper import report
 from uavmec.paper.floatenv import describe, float_environment
 from uavmec.paper.replay import ReplayResult
+from uavmec.paper.run import OtherProfile, _manifest
 from uavmec.paper.store import Store
 
 CODE = "0" * 64
@@ -81,6 +82,25 @@ def test_a_store_of_the_other_profile_is_recomputed_with_a_console_line(tmp_path
     st.report_stale()
     assert said == [f"store: 1 result(s) in {tmp_path / 'jobs'} were computed under --profile paper (this run: "
                     "--profile authors): not used, recomputing them"]
+
+
+def test_a_directory_with_the_other_profiles_run_is_refused(tmp_path: Path) -> None:
+    """One store, one profile: a second profile's run must not rewrite the first one's manifest."""
+    st = Store(tmp_path, CODE, print)
+    st.write_manifest({"figures": ["buffer"], "plan": ex.Plan.make(True).as_dict(), "invocations": [{"computed": 1}]})
+    with pytest.raises(OtherProfile, match=r"holds a --profile paper run; give --profile authors its own --out DIR"):
+        _manifest(st, ("buffer",), ex.Plan.make(True, profile="authors"))
+    assert st.manifest()["invocations"] == [{"computed": 1}]
+    assert _manifest(st, ("buffer",), ex.Plan.make(True))["invocations"] == [{"computed": 1}]  # same profile: resumes
+
+
+def test_the_other_profiles_directory_is_one_line_on_the_console(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    Store(tmp_path, CODE, print).write_manifest({"figures": ["buffer"], "plan": ex.Plan.make(True).as_dict(),
+                                                 "invocations": [{"computed": 1}]})
+    code = main(["paper", "buffer", "--quick", "--profile", "authors", "--out", str(tmp_path), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and f"{tmp_path} holds a --profile paper run" in err
 
 
 def test_results_record_their_float_environment_and_mixing_is_said(tmp_path: Path) -> None:

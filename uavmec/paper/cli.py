@@ -56,7 +56,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
     from core.profiles import PROFILES
     from uavmec.paper import report
     from uavmec.paper.executors import ExecutorError
-    from uavmec.paper.run import MissingJobs, run_paper
+    from uavmec.paper.run import MissingJobs, OtherProfile, run_paper
 
     t0 = time.perf_counter()
     if args.profile is not None and args.profile not in PROFILES:
@@ -87,7 +87,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
             claims = run_paper(args.figure, out, quick=args.quick, workers=args.workers, gamma_runs=args.gamma_runs,
                                seeds=args.seeds, progress=not args.quiet, executor=args.executor,
                                address=args.address, profile=args.profile or PROFILES[0], compare=args.compare)
-    except (ExecutorError, MissingJobs, report.BadCompare) as e:
+    except (ExecutorError, MissingJobs, OtherProfile, report.BadCompare) as e:
         print(f"uavmec paper: {e}", file=sys.stderr)
         return 2
     undecided = [c["id"] for c in claims if c["verdict"] == "undecided"]

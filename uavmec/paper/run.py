@@ -31,6 +31,11 @@ class MissingJobs(RuntimeError):
     pass
 
 
+class OtherProfile(RuntimeError):
+    """The output directory holds another profile's run: one store, one profile (the manifest that
+    `rerender` reads names one plan)."""
+
+
 def _write_csv(path: Path, columns: dict[str, np.ndarray], stride: int) -> None:
     names = list(columns)
     data = np.column_stack([columns[n] for n in names])[::stride]
@@ -141,6 +146,10 @@ def _manifest(store: Store, figs: tuple[str, ...], plan: ex.Plan) -> dict[str, A
         old = store.manifest()
     except (OSError, ValueError):
         old = {}
+    theirs = old.get("plan", {}).get("profile", jb.DEFAULT_PROFILE)
+    if old.get("invocations") and theirs != plan.profile:
+        raise OtherProfile(f"{store.dir.parent} holds a --profile {theirs} run; give --profile {plan.profile} "
+                           f"its own --out DIR (e.g. {store.dir.parent}-{plan.profile})")
     return new | {"invocations": old.get("invocations", []) if {k: old.get(k) for k in new} == new else []}
 
 
