@@ -380,8 +380,6 @@ class Agent:
         if pos is not None:
             err = float(np.hypot(pos[0] - here[0], pos[1] - here[1]))
             self.fc_position_error_m = max(self.fc_position_error_m, err)
-            if self.step_end_s is not None and self.planned is not None:
-                self.step_errors_m.append(float(np.hypot(pos[0] - self.planned[0], pos[1] - self.planned[1])))
             if err > POSITION_CHECK_M and not self.opts.realtime:
                 self.fc_position_off += 1
         alt = float(altitude_at(self.terrain, target[None])[0])
@@ -396,15 +394,19 @@ class Agent:
         clock is there; real time: now), for a twin that follows the vehicles (twin.fleet)."""
         if self.autopilot is None or self.link is None or self.autopilot_stopped():
             return
+        step_end = False
         if not self.opts.realtime and self.step_start_s is not None:
             first = slot - slot % self.scn.fleet.slots_per_step
             end = self.step_start_s + (slot - first + 1) * self.scn.slot_s
+            step_end = slot - first + 1 == self.scn.fleet.slots_per_step
             if not self.link.wait_for(lambda lk: (lk.autopilot_time_s() or 0.0) >= end or self.autopilot_stopped(),
                                       self.opts.answer_timeout_s, poll_s=0.002):
                 log.warning("agent %d: the vehicle's clock did not reach the end of slot %d", self.uav_id, slot)
         pos = self.link.position_m
         if pos is None or self.autopilot_stopped():
             return
+        if step_end and self.planned is not None:  # the path step's end on the vehicle's clock: how far off
+            self.step_errors_m.append(float(np.hypot(pos[0] - self.planned[0], pos[1] - self.planned[1])))
         lat, lon, _ = pm.ned_to_geodetic(pm.GeoOrigin.from_area(self.scn.area), pos[0], pos[1], 0.0)
         target = self.planned if self.planned is not None else np.array(pos[:2])
         self.bus.publish(self.keys.uav(self.uav_id, "pose"), UavPose(
