@@ -297,7 +297,10 @@ class Agent:
             choice = decide(self.policy, step, seen.square, seen.obs, seen.uav_xy, ids, self.scn, self.streams,
                             self.net, explore_on=self.meta.learn)
         self.action = int(choice.actions[0])
-        target = waypoints(seen.uav_xy[ids], choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
+        # A real autopilot flies on from its plan: the twin may follow the vehicle (off the plan by its tracking
+        # error), but a waypoint planned from there would fold that error into the next step's trajectory.
+        here = self.planned[None] if self.autopilot is not None and self.planned is not None else seen.uav_xy[ids]
+        target = waypoints(here, choice.actions, self.scn.fleet.step_m, self.scn.area)[0]
         if self.link is not None:
             self.fly(seen.uav_xy[self.uav_id], target)
         self.bus.publish(self.keys.uav(self.uav_id, "action"), AgentAction(
