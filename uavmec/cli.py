@@ -373,8 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--seeds", default="0-4", help="evaluation seeds (default 0-4)")
     pr.add_argument("--slots", type=int, default=10_000, help="slots per run (default 10000)")
     pr.add_argument("--policies", default="random,greedy,coordinated,dqn,learned", help="comma-separated")
-    pr.add_argument("--results", type=Path, default=Path("runs/planner-report"),
-                    help="one JSON per run; runs already there are not run again")
+    pr.add_argument("--results", type=Path, default=Path("docs/planner-runs"),
+                    help="one JSON per run, kept in the repository (default docs/planner-runs); runs already "
+                         "there are not run again")
     pr.add_argument("--out", type=Path, default=Path("docs/planner.md"), help="markdown to write")
     pr.add_argument("--notes", type=Path, help="markdown appended after the tables")
     pr.add_argument("--render", action="store_true", help="only rewrite the markdown from the results")
