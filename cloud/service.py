@@ -103,6 +103,8 @@ class Cloud:
         self.trainer: threading.Thread | None = None
         self.writer: threading.Thread | None = None
         self.next_learn_step = 1
+        self.live_in_slot: dict[int, np.ndarray] = {}
+        """WorldSlot.live of the recent slots: whose telemetry and experience a barrier can expect."""
         self.counters = {"resumed_at_step": 0, "resumed_grad_steps": 0, "checkpoints": 0,
                          "checkpoint_bytes": 0, "checkpoint_stall_us_max": 0}
         self.ckpt_log = CheckpointLog(cloud_opts.checkpoint) if cloud_opts.checkpoint is not None else None
@@ -114,16 +116,21 @@ class Cloud:
         if topic == self.experience_topic:
             self.start_training()
 
-    def live_ids(self) -> list[int]:
+    def live_ids(self, slot: int | None = None) -> list[int]:
+        """Agents alive now (their liveliness token) and, given `slot`, counted live by the twin in that
+        slot: an agent restarted since was not there to send that slot's telemetry or that step's
+        experience, and waiting for it would stall the run by --answer-timeout at every barrier."""
         alive = self.bus.live()
-        return [i for i in range(self.n_uavs) if agent_service(i) in alive]
+        then = self.live_in_slot.get(slot) if slot is not None else None
+        return [i for i in range(self.n_uavs) if agent_service(i) in alive and (then is None or then[i])]
 
     def _barrier(self, topic: str, index: int) -> list[int]:
         """Lock-step: wait for every live agent's entry; real time: take what is there now."""
         if self.opts.realtime:
             self.mail.drain()
         else:
-            ok = self.mail.wait(lambda: self.mail.have(topic, index, self.live_ids()), self.opts.answer_timeout_s)
+            ok = self.mail.wait(lambda: self.mail.have(topic, index, self.live_ids(index)),
+                                self.opts.answer_timeout_s)
             if not ok:
                 log.warning("cloud: %s %d incomplete after %.0f s", topic, index, self.opts.answer_timeout_s)
         return [i for i in range(self.n_uavs) if self.mail.get(topic, index, i) is not None]
@@ -194,7 +201,7 @@ class Cloud:
             return False
         step = self.next_learn_step
         topic = self.experience_topic
-        live = self.live_ids()
+        live = self.live_ids((step - 1) * self.scn.fleet.slots_per_step)  # live when it acted in step - 1
         if partial:
             live = [i for i in live if self.mail.get(topic, step - 1, i) is not None]
         if not live or not self.mail.have(topic, step - 1, live):
@@ -257,6 +264,8 @@ class Cloud:
                 self.queue[i] = self.mail.get(Topic.TELEMETRY, slot - 1, i).queue_bits
             self.mail.done_with(Topic.TELEMETRY, slot - 1)
         live = np.array(world.live, dtype=bool)
+        self.live_in_slot[slot] = live
+        self.live_in_slot.pop(slot - 4 * self.scn.fleet.slots_per_step, None)  # the barriers look a step back
         tb = time.monotonic()
         self.timing["alloc_wait_s"] += tb - ta
         # Only UAVs whose agent is up share the band: a crashed agent's UAV gets none of it.

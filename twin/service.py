@@ -40,6 +40,7 @@ from protocol.keys import CLOCK, Topic, agent_service
 from protocol.messages import (
     AgentTelemetry,
     Collection,
+    Message,
     QueueHandover,
     RunDone,
     RunMeta,
@@ -108,6 +109,8 @@ class Twin:
         self.ledger_lock = threading.Lock()  # the handover queryable answers from a Zenoh thread
         self.static, self.state, self.streams = w.make_world(scn)
         self.live = np.ones(self.n_uavs, dtype=bool)
+        self.step_inputs: tuple[int, list[tuple[str, Message]]] = (-1, [])
+        """The last path step's squares (and PlannerView) as sent: for an agent that joins during it."""
         self.slot_period_s = scn.slot_s / opts.speed
         self.skipped = 0
         self.timing = {"squares_s": 0.0, "actions_wait_s": 0.0, "slots_s": 0.0}
@@ -193,7 +196,9 @@ class Twin:
             if k is None or k >= self.n_uavs:
                 self.bus.reject("unknown_uav", f"handover query {query.key_expr}")
                 return
-            query.reply(self.keys.uav(k, "handover"), encode(self.handover(k)))
+            handover = self.handover(k)
+            query.reply(self.keys.uav(k, "handover"), encode(handover))
+            self.resend_step_inputs(k, handover.slot)
 
         return self.bus.session.declare_queryable(self.keys.uav("*", "handover"), on_query)
 
@@ -215,8 +220,9 @@ class Twin:
     # -- one path step ---------------------------------------------------------------------------
     def publish_squares(self, step: int) -> None:
         """Every agent its square of path step `step` (and, --policy learned, the PlannerView first)."""
+        sent: list[tuple[str, Message]] = []
         if self.feed is not None:
-            self.bus.publish(self.keys.planner_view, self.feed.view(self.static, self.state, step))
+            sent.append((self.keys.planner_view, self.feed.view(self.static, self.state, step)))
         xy = self.state.uav_xy
         learn = self.scn.learning
         if needs_square(self.spec.policy):
@@ -225,9 +231,25 @@ class Twin:
             sums = np.zeros((self.n_uavs, learn.grid, learn.grid))
         xs, ys = [float(v) for v in xy[:, 0]], [float(v) for v in xy[:, 1]]
         for i in range(self.n_uavs):
-            self.bus.publish(self.keys.uav(i, "square"), SensorSquare(
+            sent.append((self.keys.uav(i, "square"), SensorSquare(
                 step=step, uav_id=i, centre_x_m=xs[i], centre_y_m=ys[i], sight_m=float(learn.sight_m),
-                grid=learn.grid, phi_sum=pack_array(sums[i], "<f8"), uav_x_m=xs, uav_y_m=ys))
+                grid=learn.grid, phi_sum=pack_array(sums[i], "<f8"), uav_x_m=xs, uav_y_m=ys)))
+        for key, msg in sent:
+            self.bus.publish(key, msg)
+        self.step_inputs = (step, sent)
+
+    def resend_step_inputs(self, k: int, slot: int) -> None:
+        """Agent k (re)joined at `slot`: if that step's squares already went out, send agent k what it
+        plans from again (its square; the PlannerView and, coordinated, every square), since they may
+        have left before its subscriptions reached us; it would otherwise hover the step and every lock-step
+        barrier would wait --answer-timeout for it. Others may hear a duplicate (and count it)."""
+        step, sent = self.step_inputs
+        if slot <= 0 or step != slot // self.scn.fleet.slots_per_step:
+            return
+        own = self.keys.uav(k, "square")
+        for key, msg in sent:
+            if key == own or not isinstance(msg, SensorSquare) or self.spec.policy == "coordinated":
+                self.bus.publish(key, msg)
 
     def gather_actions(self, step: int, first_slot_deadline: float) -> np.ndarray:
         """Every agent's action for the step; an agent that does not answer hovers (keeps its setpoint)."""

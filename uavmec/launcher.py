@@ -225,6 +225,20 @@ def _mind(children: list[Child], restarts: collections.Counter[str], cmd: list[s
         children[i] = _start(c.name, cmd, c.argv, out, env, append=True)
 
 
+def _run_over(asm: RunAssembler, mail: Mailbox, services: list[Child], opts: UpOptions, deadline: float) -> bool:
+    """True when the run is over though incomplete: the twin's books came and every service has ended,
+    so no more telemetry can come (said once). Past the deadline: TimeoutError, with what is missing."""
+    if asm.done is not None and all(c.proc.poll() is not None for c in services):
+        mail.pump(0.5)  # what is still in flight
+        if not asm.complete(every_telemetry=not opts.realtime):
+            log.warning("the services ended without the telemetry of %s", asm.describe_unheard())
+        return True
+    if time.monotonic() > deadline:
+        missing = f" (no telemetry yet of {asm.describe_unheard()})" if asm.done is not None else ""
+        raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s{missing}")
+    return False
+
+
 def _secure(opts: UpOptions, k: int) -> tuple[UpOptions, dict[str, list[str]], Profile | None]:
     """The secure profile's files (OUT/secure), the router to start first, and the options that use them."""
     if not opts.secure:
@@ -402,8 +416,8 @@ def _up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
             while not asm.complete(every_telemetry=not opts.realtime):
                 mail.pump(0.1)
                 _mind(children, restarts, cmd, out, env, failures)
-                if time.monotonic() > deadline:
-                    raise TimeoutError(f"run did not finish within {opts.timeout_s:.0f} s")
+                if _run_over(asm, mail, [c for c in children if c.name not in first], opts, deadline):
+                    break
             # Let the services finish (the cloud saves its model) before stopping them; a restarted
             # one that has not joined yet (no token) has nothing to finish.
             end = time.monotonic() + 60.0

@@ -123,10 +123,32 @@ class RunAssembler:
         self.urgency_map = m
 
     def complete(self, every_telemetry: bool = True) -> bool:
-        """Every slot's clock (and, lock-step, the telemetry of every UAV whose agent the twin counted live)
-        arrived, and the twin's books."""
-        heard = self.seen_tel | self.gone
-        return self.done is not None and bool(self.seen_world.all() and (heard.all() or not every_telemetry))
+        """Every slot's clock (and, lock-step, the telemetry that can still come: `unheard`) arrived, and
+        the twin's books."""
+        return self.done is not None and bool(self.seen_world.all()) and (not every_telemetry
+                                                                          or not self.unheard().any())
+
+    def unheard(self) -> np.ndarray:
+        """(slot, UAV) pairs whose telemetry has not come and still may: not those of an agent the twin
+        counted gone, nor those of an agent that died before sending them (the UAV's next slot with
+        any news counts it gone: a killed agent's last slots before the twin noticed)."""
+        state = np.where(self.seen_tel, 1, np.where(self.gone, 2, 0))
+        out = state == 0
+        for k in np.flatnonzero(out.any(axis=0)):
+            news = np.flatnonzero(state[:, k])  # slots with telemetry or gone
+            nxt = np.searchsorted(news, np.flatnonzero(out[:, k]), side="right")
+            died = np.zeros(nxt.shape, dtype=bool)
+            died[nxt < len(news)] = state[news[nxt[nxt < len(news)]], k] == 2
+            out[np.flatnonzero(out[:, k])[died], k] = False
+        return out
+
+    def describe_unheard(self) -> str:
+        """The unheard pairs by UAV, as slot ranges (for a line on the console)."""
+        parts, unheard = [], self.unheard()
+        for k in np.flatnonzero(unheard.any(axis=0)):
+            t = np.flatnonzero(unheard[:, k])
+            parts.append(f"UAV {k}: {len(t)} slot(s) in {t[0]}..{t[-1]}")
+        return "; ".join(parts)
 
     def result(self) -> tuple[RunLog, Books]:
         """The log (cut at the last slot the twin ran) and the books."""

@@ -90,3 +90,19 @@ def test_cloud_crash_lockstep(tmp_path: Path) -> None:
         assert "no cloud: safe allocation" in agent and "the cloud serves again" in agent, agent[-2000:]
     print(f"lock-step cloud crash: resumed at step {s['cloud_resumed_at_step']}, {s['fallback_slots']} fallback "
           f"slots, {s['wall_s']:.1f} s")
+
+
+def test_agent_crash_lockstep(tmp_path: Path) -> None:
+    """Lock-step with an agent killed and restarted: no barrier waits for what the dead agent could not
+    send (its last slots' telemetry, its step's experience), so nothing waits out --answer-timeout
+    (it stalled every barrier for 20 s and lost the books of 4 slots), and `up` ends with the services."""
+    code, err, out = up_killing(tmp_path, "lockagent", [*ARGS, "--uavs", "3", "--slots", "600",
+                                                        "--answer-timeout", "60"], [(60, "agent", 1)])
+    s = _summary(code, err, out)
+    assert s["agent_rejoins"] == 1 and s["service_restarts"]["agent-1"] == 1, s
+    assert s["skipped_answers"] == 0 and s["fallback_slots"] == 0, s
+    assert s["train_steps"] > 0, s
+    logs = {name: (out / "logs" / f"{name}.log").read_text() for name in ("twin", "cloud")}
+    assert "(re)joins at slot" in logs["twin"], logs["twin"][-2000:]
+    assert "incomplete after" not in logs["cloud"] and "within" not in logs["twin"], logs
+    assert "ended without the telemetry" not in err, err[-2000:]

@@ -119,3 +119,35 @@ def test_a_service_failing_the_same_way_twice_is_not_restarted(tmp_path: Path, m
     assert said in str(err.value) and "exited with code 2" in str(err.value)
     assert started == ["cloud"]
     children[0].log_file.close()
+
+
+def _file_run(asm: Any, live: list[list[bool]], heard: list[list[bool]]) -> None:
+    from protocol.messages import AgentTelemetry, RunDone, WorldSlot
+
+    for t, (lv, hd) in enumerate(zip(live, heard, strict=True)):
+        asm.on_world(WorldSlot(slot=t, step=t // 5, sim_time_s=float(t), urgency=1.0, gain=[1e-7] * 2,
+                               uav_x_m=[0.0, 1.0], uav_y_m=[0.0, 1.0], generated_bits=0, sensor_buffer_bits=0,
+                               live=lv))
+        for k in np.flatnonzero(hd):
+            asm.on_telemetry(AgentTelemetry(slot=t, uav_id=int(k), queue_bits=0, collected_bits=0, processed_bits=0,
+                                            offloaded_bits=0, power_w=1.0, f_hz=1e9, p_w=0.5, share=0.5, action=8,
+                                            weights_version=0, alloc_source="cloud", rejected={}))
+    asm.on_done(RunDone(slots=len(live), generated_bits=0, sensor_buffer_bits=0, urgency=1.0))
+
+
+def test_lock_step_does_not_wait_for_the_telemetry_of_an_agent_that_died() -> None:
+    """A killed agent's last slots before the twin noticed it gone never bring telemetry: up must not
+    wait for them (it waited its 3600 s timeout); a slot whose agent was live and may still answer, it does."""
+    from uavmec.monitor import RunAssembler
+
+    T, F = True, False
+    live = [[T, T]] * 3 + [[T, F]] * 2 + [[T, T]] * 3
+    heard = [[T, T]] * 2 + [[T, F]] * 3 + [[T, T]] * 2 + [[T, F]]  # agent 1 died in slot 2, back in slot 5
+    asm = RunAssembler(len(live), 2)
+    _file_run(asm, live, heard)
+    unheard = asm.unheard()
+    assert unheard[:, 0].sum() == 0 and unheard[:, 1].tolist() == [F] * 7 + [T]  # slot 7 may still come
+    assert not asm.complete() and asm.complete(every_telemetry=False)
+    assert asm.describe_unheard() == "UAV 1: 1 slot(s) in 7..7"
+    _file_run(asm, live, [[T, T]] * len(live))
+    assert asm.complete()
