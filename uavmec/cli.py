@@ -377,7 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="one JSON per run, kept in the repository (default docs/planner-runs); runs already "
                          "there are not run again")
     pr.add_argument("--out", type=Path, default=Path("docs/planner.md"), help="markdown to write")
-    pr.add_argument("--notes", type=Path, help="markdown appended after the tables")
+    pr.add_argument("--notes", type=Path, default=Path("docs/planner-notes.md"),  # planner_report.DEFAULT_NOTES
+                    help="markdown appended after the tables (default docs/planner-notes.md; none if missing)")
     pr.add_argument("--render", action="store_true", help="only rewrite the markdown from the results")
     pr.add_argument("--path-only", action="store_true",
                     help="rules and the learned planner on the path layer alone: the same urgency, ~3x faster, "

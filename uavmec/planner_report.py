@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -162,14 +163,21 @@ def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ..
     return text
 
 
+DEFAULT_NOTES = Path("docs/planner-notes.md")
+"""Appended after the tables unless --notes names another file (the lab's findings)."""
+
+
 def cmd_planner_report(base: Scenario, args: Any) -> int:
     from uavmec.train import parse_ints
 
     uavs, seeds = parse_ints(args.uavs), parse_ints(args.seeds)
     policies = tuple(p for p in RUN_ORDER if p in args.policies.split(","))
+    if not args.notes.is_file() and args.notes != DEFAULT_NOTES:  # the default may be absent (no notes)
+        print(f"uavmec planner-report: --notes {args.notes}: no such file", file=sys.stderr)
+        return 2
     if not args.render:
         collect(base, args.results, policies, uavs, seeds, args.slots, path_only=args.path_only)
-    notes = args.notes.read_text() if args.notes else ""
+    notes = args.notes.read_text() if args.notes.is_file() else ""
     render(args.results, args.out, uavs, seeds, args.slots, notes)
     print(f"-> {args.out}")
     return 0
