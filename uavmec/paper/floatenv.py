@@ -15,8 +15,9 @@ from typing import Any
 
 import numpy as np
 
-KNOBS = ("UAVMEC_PORTABLE_FLOATS", "NPY_DISABLE_CPU_FEATURES", "ATEN_CPU_CAPABILITY", "OPENBLAS_CORETYPE",
-         "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS")
+from core import PORTABLE_FLOAT_ENV
+
+KNOBS = ("UAVMEC_PORTABLE_FLOATS", *PORTABLE_FLOAT_ENV)
 """environment variables that restrict those choices (core/__init__.py; set ones are recorded)."""
 
 _ENV: dict[str, Any] | None = None
