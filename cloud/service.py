@@ -385,6 +385,9 @@ class Cloud:
         if self.copts.save_model is not None and self.coverage is not None:
             write_model(self.coverage.scoring_net(), self.copts.save_model,
                         {**self.model_meta, "online_steps": self.coverage.grad_steps})  # as `uavmec sim` saves it
+        elif self.copts.save_model is not None and self.meta.policy == "learned":  # --eval: the shipped model
+            net, model_meta = read_run_model(self.meta.model, self.meta.model_sha256)
+            write_model(net, self.copts.save_model, {**model_meta, "online_steps": 0})
         if self.writer is not None:
             self.writer.join()
         self.health(self.meta.slots)

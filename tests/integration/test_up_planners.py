@@ -61,8 +61,11 @@ def test_learned_learning_online_up_equals_sim(tmp_path: Path) -> None:
 
 
 def test_learned_eval_up_equals_sim(tmp_path: Path) -> None:
-    s, u = _sim_and_up(tmp_path, _args("learned", 3, 150, "--eval"))
+    s, u = _sim_and_up(tmp_path, _args("learned", 3, 150, "--eval"), save=True)
     assert s["learn"] is False and u["train_steps"] == 0
+    # --save-model under --eval writes the shipped model, as sim does
+    sim_model, up_model = ((tmp_path / d / "m.planner").read_bytes() for d in ("sim", "up"))
+    assert up_model == sim_model
 
 
 def test_coordinated_up_equals_sim(tmp_path: Path) -> None:
