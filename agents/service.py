@@ -137,7 +137,8 @@ class Agent:
         self.mail = Mailbox(bus, {Topic.SQUARE: "step",
                                   Topic.COLLECT: "slot",
                                   Topic.ALLOC: "slot",
-                                  Topic.POLICY: "step",
+                                  # lock-step only: in real time the agent acts on the newest weights heard
+                                  **({} if opts.realtime else {Topic.POLICY: "step"}),
                                   Topic.DONE: None,
                                   **({Topic.PLANNER_VIEW: "step"} if meta.policy == "learned" else {})},
                          scn.fleet.count)
@@ -313,7 +314,8 @@ class Agent:
             self.pending = Pending(step, choice.observation[0], self.action)
             self.try_experience()  # its reward and o' may be in already (the twin runs ahead)
         self.mail.done_with(Topic.SQUARE, step)
-        self.mail.done_with(Topic.POLICY, step)
+        if not self.opts.realtime:
+            self.mail.done_with(Topic.POLICY, step)
         self.step_bits.pop(step - 1, None)
         self.step_seen.pop(step - 1, None)
         return True
@@ -505,18 +507,23 @@ class Agent:
             return h.slot
         raise ServiceError(f"agent {self.uav_id}: the twin did not answer the queue handover")
 
+    def join_under_way(self, slot: int, step: int) -> None:
+        """Start at the handover's `slot` (path step `step` the next to begin): what came before is done."""
+        log.warning("agent %d joins its run under way at slot %d with %d bits", self.uav_id, slot, self.queue[0])
+        self.mail.done_with(Topic.SQUARE, step - 1)
+        self.mail.done_with(Topic.COLLECT, slot - 1)
+        self.mail.done_with(Topic.ALLOC, slot - 1)
+        if not self.opts.realtime:
+            self.mail.done_with(Topic.POLICY, step - 1)
+        if self.coverage is not None:
+            self.coverage.skip(step)
+
     def run(self, slot: int = 0) -> None:
         """Fly from `slot` (the handover's) to the run's end."""
         sps = self.scn.fleet.slots_per_step
         step = -(-slot // sps)
         if slot > 0:
-            log.warning("agent %d joins its run under way at slot %d with %d bits", self.uav_id, slot, self.queue[0])
-            self.mail.done_with(Topic.SQUARE, step - 1)
-            self.mail.done_with(Topic.COLLECT, slot - 1)
-            self.mail.done_with(Topic.ALLOC, slot - 1)
-            self.mail.done_with(Topic.POLICY, step - 1)
-            if self.coverage is not None:
-                self.coverage.skip(step)
+            self.join_under_way(slot, step)
         while slot < min(step * sps, self.meta.slots):  # the rest of a step under way: hover
             self.report_pose(slot)
             self.serve_slot(slot)
@@ -568,7 +575,8 @@ def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavli
     keys = bus.keys
     for topic in ("square", "collect"):
         bus.subscribe(keys.uav(uav_id, topic))
-    for key in (keys.alloc, keys.policy, keys.weights, keys.done):
+    policy = () if opts.realtime else (keys.policy,)  # real time acts on the newest weights, never waits for it
+    for key in (keys.alloc, *policy, keys.weights, keys.done):
         bus.subscribe(key)
     bus.watch_liveliness()  # the cloud's token: whether to wait for its answers
     meta = fetch_meta(bus, opts.join_timeout_s)

@@ -311,6 +311,10 @@ def checkpoint_bytes(path: Path) -> int:
     return path.stat().st_size if path.is_file() else 0
 
 
+REJECT_MEANS = {"stale": "came after their slot or step was done", "duplicate": "repeats of one already taken"}
+"""What the usual kinds of refused input mean, for the console (real time refuses stale inputs under load)."""
+
+
 def _count(by: dict[str, Any]) -> str:
     return ", ".join(f"{name} {n}" for name, n in sorted(by.items()) if n)
 
@@ -327,9 +331,15 @@ def trouble(summary: dict[str, Any]) -> list[str]:
                    f"({100 * summary['deadline_misses'] / max(pairs, 1):.2f} %)")
     if summary.get("skipped_answers"):
         out.append(f"{summary['skipped_answers']} answers the twin went on without")
-    rejected = {name: sum(kinds.values()) for name, kinds in summary.get("rejected_inputs", {}).items()}
+    by_service = summary.get("rejected_inputs", {})
+    rejected = {name: sum(kinds.values()) for name, kinds in by_service.items()}
     if any(rejected.values()):
-        out.append(f"rejected inputs: {_count(rejected)}")
+        kinds: collections.Counter[str] = collections.Counter()
+        for counts in by_service.values():
+            kinds.update(counts)
+        said = ", ".join(f"{n} {kind}" + (f" ({REJECT_MEANS[kind]})" if kind in REJECT_MEANS else "")
+                         for kind, n in sorted(kinds.items()) if n)
+        out.append(f"rejected inputs: {said}; by service {_count(rejected)}")
     if any(summary.get("bus_dropped", {}).values()):
         out.append(f"bus drops: {_count(summary['bus_dropped'])}")
     if any(summary.get("service_restarts", {}).values()):

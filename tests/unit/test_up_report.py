@@ -62,7 +62,8 @@ def test_final_line_says_what_went_wrong(tmp_path: Path) -> None:
            "bus_dropped": {"twin": 0, "cloud": 5}, "service_restarts": {"cloud": 1}}
     assert trouble(bad) == ["120 fallback slots (no allocation in time: the agents' safe rule)",
                             "4 deadline misses of 200 slot-UAV pairs (2.00 %)", "2 answers the twin went on without",
-                            "rejected inputs: agent-0 2, twin 4", "bus drops: cloud 5", "restarts: cloud 1"]
+                            ("rejected inputs: 1 malformed, 5 stale (came after their slot or step was done); "
+                             "by service agent-0 2, twin 4"), "bus drops: cloud 5", "restarts: cloud 1"]
     (tmp_path / "cloud.ckpt").write_bytes(b"\0" * 12_345_678)
     line = final_line(bad, tmp_path)
     assert line.endswith(f"; restarts: cloud 1; cloud.ckpt 12.3 MB -> {tmp_path}") and "\n" not in line
