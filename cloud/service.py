@@ -9,7 +9,8 @@ Crash and restart (`--checkpoint FILE`): every `--checkpoint-every` path steps t
 state (networks, Adam, counters, sampling rng, the replay memory) goes to FILE, an append-only log
 (cloud.ckpt_log) written by a background thread: each checkpoint appends only the replay frames
 stored since the previous one and a small state record, so the slot loop waits only for copies of
-the networks, Adam and the sample ring (~32 MB at R = 84: tens of ms), never for the whole replay. A
+the networks, Adam and the sample ring (~32 MB at R = 84: tens of ms), never for the whole replay (the
+learned planner's much smaller learner goes to FILE whole, cloud.coverage_ckpt). A
 cloud that starts while the twin's clock already runs (its `clock` token is there) joins the run at
 the next path step, resuming from FILE if it holds this run's learner (else learning starts over).
 The experiences of the steps since that checkpoint are lost; nothing else is. Meanwhile the agents
@@ -23,12 +24,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
+from cloud import coverage_ckpt
 from cloud.ckpt_log import CheckpointLog, LogError
 from cloud.coverage_learner import CoverageLearner
 from cloud.learner import CheckpointError, Learner
@@ -107,7 +110,9 @@ class Cloud:
         """WorldSlot.live of the recent slots: whose telemetry and experience a barrier can expect."""
         self.counters = {"resumed_at_step": 0, "resumed_grad_steps": 0, "checkpoints": 0,
                          "checkpoint_bytes": 0, "checkpoint_stall_us_max": 0}
-        self.ckpt_log = CheckpointLog(cloud_opts.checkpoint) if cloud_opts.checkpoint is not None else None
+        self.ckpt_log = CheckpointLog(cloud_opts.checkpoint) if cloud_opts.checkpoint is not None and self.dqn \
+            else None
+        """the DQN's append-only checkpoint log (the learned planner's checkpoint is one file: cloud.coverage_ckpt)."""
         self.mail.on_message = self._on_message
         self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
                        "alloc_s": 0.0}
@@ -282,31 +287,45 @@ class Cloud:
         """Every `checkpoint_every` path steps (after the step's gradient step: the learner is idle):
         snapshot the learner and write it from a background thread (the run does not wait for the disk)."""
         path = self.copts.checkpoint
-        if path is None or self.learner is None or not self.learning or step % self.copts.checkpoint_every:
+        if path is None or (self.learner or self.coverage) is None or not self.learning \
+                or step % self.copts.checkpoint_every:
             return
         if self.writer is not None and self.writer.is_alive():
             log.warning("cloud: checkpoint of step %d skipped, the previous one is still being written", step)
             return
         extra = {"run_id": self.meta.run_id, "step": step, "losses": len(self.losses)}
         t0 = time.perf_counter()  # what the slot loop waits for: copies of the small state only
-        state = self.learner.snapshot(include_replay=True, extra=extra, frames=False)
-        assert self.ckpt_log is not None
-        ckpt, snap = self.ckpt_log, self.ckpt_log.snapshot(state, self.learner.memory)
+        save: Callable[[], tuple[int, int]]
+        if self.coverage is not None:
+            state = coverage_ckpt.snapshot(self.coverage, extra)
+            samples = state["size"]
+
+            def save() -> tuple[int, int]:
+                size = coverage_ckpt.write(state, path)
+                return size, size
+        else:
+            assert self.learner is not None and self.ckpt_log is not None
+            state = self.learner.snapshot(include_replay=True, extra=extra, frames=False)
+            ckpt, snap = self.ckpt_log, self.ckpt_log.snapshot(state, self.learner.memory)
+            samples = state["replay_size"]
+
+            def save() -> tuple[int, int]:
+                return ckpt.write(snap), ckpt.end
         stall_us = round((time.perf_counter() - t0) * 1e6)
         self.counters["checkpoint_stall_us_max"] = max(self.counters["checkpoint_stall_us_max"], stall_us)
 
         def write() -> None:
             t = time.monotonic()
             try:
-                added = ckpt.write(snap)
+                added, total = save()
             except (OSError, LogError) as err:
                 log.error("cloud: checkpoint %s not written: %s", path, err)
                 return
             self.counters["checkpoints"] += 1
-            self.counters["checkpoint_bytes"] = ckpt.end
+            self.counters["checkpoint_bytes"] = total
             log.info("cloud: checkpoint of step %d (%d grad steps, %d samples) in %.2f s: %.1f MB appended, "
-                     "%s %.1f MB; the slot loop waited %.1f ms", step, state["grad_steps"], state["replay_size"],
-                     time.monotonic() - t, added / 1e6, path.name, ckpt.end / 1e6, stall_us / 1e3)
+                     "%s %.1f MB; the slot loop waited %.1f ms", step, state["grad_steps"], samples,
+                     time.monotonic() - t, added / 1e6, path.name, total / 1e6, stall_us / 1e3)
 
         self.writer = threading.Thread(target=write, name=f"checkpoint-{step}", daemon=True)
         self.writer.start()
@@ -315,23 +334,28 @@ class Cloud:
         """Restore the learner from this run's checkpoint, if there is one (before the cloud announces
         itself: agents that see it wait for its answers)."""
         path = self.copts.checkpoint
-        if not self.learning or self.learner is None:
+        if not self.learning or (self.learner or self.coverage) is None:
             return
         if path is None or not path.exists():
             log.warning("cloud: joining run %s under way without a checkpoint: learning starts over",
                         self.meta.run_id)
             return
         try:
-            assert self.ckpt_log is not None
-            extra = self.learner.load_log(self.ckpt_log)
-        except CheckpointError as err:
+            if self.coverage is not None:
+                extra = coverage_ckpt.restore(self.coverage, path)
+                samples = self.coverage.size
+            else:
+                assert self.learner is not None and self.ckpt_log is not None
+                extra = self.learner.load_log(self.ckpt_log)
+                samples = len(self.learner.memory)
+        except (CheckpointError, coverage_ckpt.CoverageCheckpointError) as err:
             raise ServiceError(f"cannot resume: {err}") from err
         if extra.get("run_id") != self.meta.run_id:
             raise ServiceError(f"checkpoint {path} belongs to run {extra.get('run_id')!r}, not "
                                f"{self.meta.run_id!r}: remove it or give another --checkpoint")
-        self.counters["resumed_grad_steps"] = self.learner.grad_steps
+        self.counters["resumed_grad_steps"] = self.grad_steps()
         log.warning("cloud: resuming run %s from the checkpoint of step %s (%d grad steps, %d samples)",
-                    self.meta.run_id, extra.get("step"), self.learner.grad_steps, len(self.learner.memory))
+                    self.meta.run_id, extra.get("step"), self.grad_steps(), samples)
 
     def rejoin(self) -> int:
         """Join the run under way: wait for the twin's clock; returns the path step to start at (the

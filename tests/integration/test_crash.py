@@ -106,3 +106,25 @@ def test_agent_crash_lockstep(tmp_path: Path) -> None:
     assert "(re)joins at slot" in logs["twin"], logs["twin"][-2000:]
     assert "incomplete after" not in logs["cloud"] and "within" not in logs["twin"], logs
     assert "ended without the telemetry" not in err, err[-2000:]
+
+
+def test_cloud_crash_lockstep_learned(tmp_path: Path) -> None:
+    """The learned planner's learner is in the crash checkpoint too (cloud.coverage_ckpt): the restarted
+    cloud goes on from the checkpoint's gradient steps and replay, not from the shipped model."""
+    # K = 5: n-step 20, then 128 samples after 26 more steps: gradient steps from step 46 (slot 230) on
+    slots, cloud_at = 1000, 330
+    code, err, out = up_killing(tmp_path, "lockcov", ["--uavs", "5", "--policy", "learned", "--checkpoint-every", "4",
+                                                      "--slots", str(slots), "--answer-timeout", "60"],
+                                [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcov")
+    s = _summary(code, err, out)
+    assert "cloud exited with code -9: restarting it (1)" in err and s["service_restarts"]["cloud"] == 1, err[-2000:]
+    cloud = (out / "logs" / "cloud.log").read_text()
+    found = re.search(r"resuming run lockcov from the checkpoint of step (\d+) \((\d+) grad steps, (\d+) samples\)",
+                      cloud)
+    assert found is not None, cloud[-3000:]
+    step, grad, samples = map(int, found.groups())
+    killed_step = cloud_at // SPS
+    assert killed_step - 8 <= step <= killed_step and step % 4 == 0, (step, killed_step)
+    # samples from step 20 on, 5 a step (the window lags n-step behind); one gradient step a step from 46 on
+    assert samples == 5 * (step - 20) and grad == step - 46 + 1, (samples, grad, step)
+    assert s["cloud_resumed_grad_steps"] == grad and s["train_steps"] > grad, s
