@@ -74,7 +74,7 @@ from protocol.messages import (
 )
 from runtime.bus import Bus
 from runtime.mailbox import Mailbox
-from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
+from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of, with_local_model
 
 log = logging.getLogger("uavmec.agent")
 POSITION_CHECK_M = 1.0
@@ -579,7 +579,7 @@ def serve_agent(uav_id: int, opts: ServiceOptions, bus: Bus, mavlink: AgentMavli
     for key in (keys.alloc, *policy, keys.weights, keys.done):
         bus.subscribe(key)
     bus.watch_liveliness()  # the cloud's token: whether to wait for its answers
-    meta = fetch_meta(bus, opts.join_timeout_s)
+    meta = with_local_model(fetch_meta(bus, opts.join_timeout_s), opts)
     scn = scenario_of(meta)
     subscribe_planner_inputs(bus, uav_id, meta)
     link = open_link(uav_id, scn, mavlink) if mavlink is not None and mavlink.fc else None

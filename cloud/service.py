@@ -47,7 +47,7 @@ from protocol.keys import CLOCK, Topic, agent_service
 from protocol.messages import Allocation, Experience, PlannerExperience, PolicyReady, RunMeta
 from runtime.bus import Bus
 from runtime.mailbox import Mailbox
-from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of
+from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of, with_local_model
 
 log = logging.getLogger("uavmec.cloud")
 
@@ -426,7 +426,7 @@ def serve_cloud(opts: ServiceOptions, bus: Bus, cloud_opts: CloudOptions | None 
                 keys.uav("*", Topic.PLANNER_EXPERIENCE)):
         bus.subscribe(key)
     bus.watch_liveliness()
-    meta = fetch_meta(bus, opts.join_timeout_s)
+    meta = with_local_model(fetch_meta(bus, opts.join_timeout_s), opts)
     cloud = Cloud(scenario_of(meta), meta, opts, bus, cloud_opts)
     under_way = CLOCK in bus.present()
 

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
+import msgspec
 import zenoh
 
 from core.config import ConfigError, Scenario, scenario_from_dict
@@ -37,6 +40,11 @@ class ServiceOptions:
     """twin: more services whose liveliness tokens the run waits for before it starts (e.g. `recorder`)."""
     map_every: int = 4
     """twin: publish the urgency map every this many path steps (0: only at the end); viewers, recordings."""
+    planner_model: Path | None = None
+    """agent, cloud (--policy learned): this host's copy of the run's planner model, instead of the path
+    the twin read (RunMeta.model names a file on the twin's host)."""
+    model_candidates: tuple[Path, ...] = ()
+    """files this host may hold the run's model in (the packaged one), tried when neither is here."""
 
 
 class ServiceError(RuntimeError):
@@ -70,6 +78,39 @@ def fetch_meta(bus: Bus, timeout_s: float) -> RunMeta:
         time.sleep(0.1)
     raise ServiceError(f"no twin answered for run {bus.keys.run_id!r} within {timeout_s:.0f} s "
                        f"(is `uavmec twin --run-id {bus.keys.run_id}` running and reachable?)")
+
+
+def _sha256(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def with_local_model(meta: RunMeta, opts: ServiceOptions) -> RunMeta:
+    """`meta` with `model` naming this host's copy of the run's planner model (--policy learned):
+    `opts.planner_model` if given, else the twin's path when that file is here too, else the first of
+    `opts.model_candidates` with the run's SHA-256 (the packaged model, installed elsewhere on the twin's
+    host). ServiceError, one line, when this host has no copy of it."""
+    if meta.policy != "learned":
+        return meta
+    want = meta.model_sha256
+    if opts.planner_model is not None:
+        got = _sha256(opts.planner_model)
+        if got is None:
+            raise ServiceError(f"--planner-model {opts.planner_model}: cannot read it")
+        if want and got != want:
+            raise ServiceError(f"--planner-model {opts.planner_model}: not the run's model (SHA-256 {got[:12]}..., "
+                               f"the run's {want[:12]}...): give a copy of the file the twin read")
+        return msgspec.structs.replace(meta, model=str(opts.planner_model))
+    if Path(meta.model).is_file():
+        return meta
+    for path in opts.model_candidates:
+        if want and _sha256(path) == want:
+            log.info("the run's planner model %s is not on this host: using %s (same SHA-256)", meta.model, path)
+            return msgspec.structs.replace(meta, model=str(path))
+    raise ServiceError(f"the run's planner model {meta.model} is not on this host: give --planner-model FILE "
+                       f"(a copy of it, SHA-256 {want[:12]}...)")
 
 
 def scenario_of(meta: RunMeta) -> Scenario:

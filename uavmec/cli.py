@@ -125,13 +125,22 @@ def add_mavlink_key_arg(p: argparse.ArgumentParser) -> None:
                         "wrongly signed setpoints (default: no signing)")
 
 
+def add_planner_model_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--planner-model", type=Path, metavar="FILE",
+                   help="--policy learned: this host's copy of the run's planner model (default: the file the "
+                        "twin read, if this host has it at that path, else the packaged model if it is that file)")
+
+
 def service_options(args: argparse.Namespace) -> ServiceOptions:
     if args.speed <= 0:
         raise ValueError("--speed must be > 0")
+    from uavmec.planner_model import DEFAULT_MODEL
+
     return ServiceOptions(run_id=args.run_id, endpoints=_endpoints_of(args),
                           realtime=args.realtime, speed=args.speed, join_timeout_s=args.join_timeout,
                           answer_timeout_s=args.answer_timeout, wait_for=tuple(getattr(args, "wait_for", ())),
-                          map_every=getattr(args, "map_every", 4))
+                          map_every=getattr(args, "map_every", 4), planner_model=getattr(args, "planner_model", None),
+                          model_candidates=(DEFAULT_MODEL,))
 
 
 def _open_bus(args: argparse.Namespace, service: str, connect_timeout_s: float | None = None
@@ -442,6 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     cl = sub.add_parser("cloud", help="the allocator and central learner service")
     add_network_args(cl)
     add_timing_args(cl)
+    add_planner_model_arg(cl)
     cl.add_argument("--load-model", type=Path, help="DQN checkpoint to start from")
     cl.add_argument("--save-model", type=Path, help="write the DQN checkpoint at the end")
     cl.add_argument("--checkpoint", type=Path, metavar="FILE",
@@ -465,6 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="--fc is a real autopilot (ArduPilot, PX4; implied by tcp:HOST:PORT, e.g. SITL's "
                          "tcp:127.0.0.1:5760): set its EKF origin, arm it in guided, take off, land at the end")
     add_mavlink_key_arg(ag)
+    add_planner_model_arg(ag)
     ag.set_defaults(func=cmd_agent)
 
     ro = sub.add_parser("router", help="a Zenoh router (for docker-compose and multi-host runs)")
