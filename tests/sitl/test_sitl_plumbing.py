@@ -103,9 +103,10 @@ def test_bring_up_and_fly_a_sitl_instance(tmp_path: Path) -> None:
             q = lk.position_m
             return q is not None and math.dist(q[:2], (128.0, 80.0)) < 0.6
 
-        # Arrived at the step's end, give or take one telemetry period of the stand-in on a loaded machine
-        # (a run at load 15 read it 0.008 m short at exactly t0 + 2.5 s).
-        assert link.wait_for(lambda lk: arrived(lk) or (lk.autopilot_time_s() or 0) >= t0 + 3.0, 5.0)
+        # At the waypoint once the trajectory's end reaches the vehicle. Not "by t0 + 3.0 on its clock": the
+        # stand-in flies on at the last velocity until the link's next setpoint, and at speedup 8 a 62 ms
+        # stall of the link's thread on a loaded machine is 0.5 s of its clock (overshot 1.9 m, 1 run in 14).
+        assert link.wait_for(arrived, 5.0), link.position_m
         p = link.position_m
         assert p is not None and math.dist(p[:2], (128.0, 80.0)) < 0.6, p
         assert sup.finish(10.0)
