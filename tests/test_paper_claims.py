@@ -285,11 +285,11 @@ def test_power_claims_hold_and_fail() -> None:
 
 
 def test_results_json_of_one_run_per_point_is_undecided_where_spread_is_needed() -> None:
-    # the committed format-1 results.json (one seed, one run per Fig. 5 point), upgraded
+    # a format-1 results.json (one seed, one run per Fig. 5 point: docs/paper's before the job store), upgraded
     import json
     from pathlib import Path
 
-    old = json.loads((Path(__file__).parents[1] / "docs" / "paper" / "results.json").read_text())
+    old = json.loads((Path(__file__).parent / "data" / "paper_results_format1_one_seed.json").read_text())
     claims = cl.decide(summary.upgrade(old))
     assert [c["id"] for c in claims] == [f"C{i}" for i in range(1, 20)]
     for c in claims[:13]:
