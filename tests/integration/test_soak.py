@@ -3,8 +3,10 @@ agents at speed 1 for 30 minutes on this machine (UAVMEC_SOAK_S and UAVMEC_SOAK_
 
 Bounds: every process but the cloud stops growing after its warm-up; the cloud grows by no more
 than its replay memory's frames (one 84 x 84 float32 frame per sample, K samples per path step) plus
-a margin; and the run keeps up: under 10 % of slot-UAV pairs miss their deadline (K = 32 with
-learning on misses a few per cent here on 2 cores; the figures are printed).
+a margin; and the run keeps up (the real-time targets): under 0.5 % of slot-UAV pairs miss their
+deadline, and the latency from a collection to its allocation being applied is under 250 ms at p99 and
+under 1 s at most (the figures are printed). Run it on a quiet machine: at load 11-26 (other work on
+the 2 cores) the last run missed 0.21 %, p99 187 ms, but its max was 1350 ms.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 from servicerun import books_imbalance
 
@@ -35,7 +38,9 @@ def test_realtime_soak(tmp_path: Path) -> None:
     print("\n".join(fig.lines()))
     assert fig.returncode == 0, fig.stderr[-3000:]
     assert books_imbalance(fig.summary) == 0, fig.summary  # type: ignore[arg-type]
-    assert fig.miss_share < 0.10, fig.lines()[1]
+    assert fig.miss_share < 0.005, fig.lines()[1]
+    assert len(fig.latency_ms) > 0, fig.lines()
+    assert np.percentile(fig.latency_ms, 99) < 250.0 and fig.latency_ms.max() < 1000.0, fig.lines()
     assert set(fig.memory_mb) >= {"twin", "cloud", *(f"agent{i}" for i in range(k))}, sorted(fig.memory_mb)
     replay_mb = k * (slots // 5) * FRAME_BYTES / 2**20
     for name, samples in fig.memory_mb.items():
