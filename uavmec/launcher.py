@@ -165,8 +165,11 @@ def _endpoints(opts: UpOptions, n: int) -> tuple[Endpoints, list[list[str]]]:
         args = [[*connect, *timeout] for _ in range(n)]
         return Endpoints(mode="peer", connect=opts.connect, connect_timeout_s=opts.connect_timeout_s), args
     hub = f"tcp/127.0.0.1:{free_port()}"
+    # A service listens on a port the OS picks as it binds (:0), at each start: a port picked here and
+    # bound later, by a restarted service seconds later, could be taken meanwhile ("Address already in
+    # use": the restart failed twice and up gave up).
     return Endpoints(mode="peer", listen=(hub,)), [
-        ["--listen", f"tcp/127.0.0.1:{free_port()}", "--connect", hub, *timeout] for _ in range(n)]
+        ["--listen", "tcp/127.0.0.1:0", "--connect", hub, *timeout] for _ in range(n)]
 
 
 def _start(name: str, cmd: list[str], argv: list[str], out: Path, env: dict[str, str], *,
