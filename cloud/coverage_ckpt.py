@@ -32,19 +32,12 @@ class CoverageCheckpointError(ValueError):
     """The checkpoint is missing, damaged or made for another learner (the message names the file)."""
 
 
-def _clone(sd: dict[str, Any]) -> dict[str, Any]:
-    return {k: v.detach().clone() if isinstance(v, torch.Tensor) else _clone(v) if isinstance(v, dict) else v
-            for k, v in sd.items()}
-
-
 def snapshot(learner: CoverageLearner, extra: dict[str, Any]) -> dict[str, Any]:
     """A copy of the learner's state, safe to write from another thread while it learns on."""
     n = learner.size
-    opt = learner.optimizer.state_dict()
-    adam = {"state": {k: _clone(v) for k, v in opt["state"].items()},
-            "param_groups": copy.deepcopy(opt["param_groups"])}
-    return {"format": FORMAT, "online": _clone(learner.online.state_dict()),
-            "target": _clone(learner.target.state_dict()), "optimizer": adam,
+    return {"format": FORMAT, "online": copy.deepcopy(learner.online.state_dict()),
+            "target": copy.deepcopy(learner.target.state_dict()),
+            "optimizer": copy.deepcopy(learner.optimizer.state_dict()),
             "rng_state": json.dumps(learner.rng.bit_generator.state),
             "f": torch.from_numpy(learner.f[:n].copy()), "f_next": torch.from_numpy(learner.f_next[:n].copy()),
             "a": torch.from_numpy(learner.a[:n].copy()), "g": torch.from_numpy(learner.g[:n].copy()),
