@@ -381,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--uavs", default="6,9", help="fleet sizes (default 6,9)")
     pr.add_argument("--seeds", default="0-4", help="evaluation seeds (default 0-4)")
     pr.add_argument("--slots", type=int, default=10_000, help="slots per run (default 10000)")
-    pr.add_argument("--policies", default="random,greedy,coordinated,dqn,learned", help="comma-separated")
+    pr.add_argument("--policies", default="random,greedy,coordinated,prior,dqn,learned", help="comma-separated")
     pr.add_argument("--results", type=Path, default=Path("docs/planner-runs"),
                     help="one JSON per run, kept in the repository (default docs/planner-runs); runs already "
                          "there are not run again")

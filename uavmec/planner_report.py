@@ -17,14 +17,16 @@ from typing import Any
 import numpy as np
 
 from core.config import Scenario
+from core.coverage import ScoringNet
 from uavmec.engine import RunOptions, run
 from uavmec.planner_model import DEFAULT_MODEL, load_planner
 from uavmec.train import ci95, fly
 
-POLICY_ORDER = ("random", "greedy", "coordinated", "dqn", "learned")
-RUN_ORDER = ("greedy", "coordinated", "learned", "random", "dqn")
+POLICY_ORDER = ("random", "greedy", "coordinated", "prior", "dqn", "learned")
+RUN_ORDER = ("greedy", "coordinated", "prior", "learned", "random", "dqn")
 """the order runs are made in: the comparison that matters first, the paper's slow DQN last."""
 LABEL = {"random": "random", "greedy": "greedy", "coordinated": "coordinated (sequential greedy + look-ahead)",
+         "prior": "prior rule (the learned planner's hand-written prior, zero correction)",
          "dqn": "paper DQN (online, as the paper)", "learned": "learned (shipped model, greedy)"}
 
 
@@ -32,7 +34,7 @@ DESIGN = """## The planners
 
 - **greedy**: each UAV moves to the neighbouring position whose coverage disc holds the most Phi, over
   the cells of its 252 m square that no other UAV covers now.
-- **coordinated** (the best hand-written rule we have): sequential greedy with look-ahead. UAVs decide
+- **coordinated** (the coordinated baseline): sequential greedy with look-ahead. UAVs decide
   in turn; UAV k scores each action by its disc's free Phi 8, 24 and 48 m along the heading (weights 1,
   0.5, 0.25), where cells inside the discs UAVs < k chose for the next step, and the other UAVs' current
   discs, count as covered.
@@ -45,6 +47,9 @@ DESIGN = """## The planners
   network shared by all UAVs, trained centrally (`cloud.coverage_learner`: replay, Adam, Huber loss,
   target network, dueling value head, 20-step returns of a difference reward: the staleness a UAV
   removed from sensors only it covers). 4.9 k parameters, a 20 KB model file.
+- **prior** (a hand-written rule too): the learned planner with its correction at zero
+  (`ScoringNet.zeros()`), i.e. the fixed prior alone. The learned planner has to beat it to show that
+  anything was learned.
 - **dqn**: the paper's (84 x 84 Mnih CNN, reward = bits collected), learning online as in the paper.
 
 Where the gain comes from (lab, docs in the notes below): the pull term (global information) gives
@@ -60,13 +65,21 @@ def result_path(results: Path, policy: str, k: int, seed: int, slots: int) -> Pa
     return results / f"{policy}-K{k}-seed{seed}-{slots}.json"
 
 
+def _scoring_net(policy: str) -> ScoringNet | None:
+    """The learned planner's net for "learned" (the shipped model) and "prior" (its correction at zero)."""
+    if policy == "prior":
+        return ScoringNet.zeros()
+    return load_planner(DEFAULT_MODEL)[0] if policy == "learned" else None
+
+
 def one_run(base: Scenario, policy: str, k: int, seed: int, slots: int, path_only: bool = False) -> dict[str, Any]:
-    """One run's figures; path_only (not for dqn): the path layer alone (`uavmec.train.fly`), whose urgency
-    equals a full run's (path planning never reads queues or allocations), without queue and power."""
-    if path_only and policy != "dqn":
-        net = load_planner(DEFAULT_MODEL)[0] if policy == "learned" else None
+    """One run's figures; path_only (not for dqn; always for the prior): the path layer alone
+    (`uavmec.train.fly`), whose urgency equals a full run's (path planning never reads queues or
+    allocations), without queue and power."""
+    if policy == "prior" or (path_only and policy != "dqn"):  # the prior has no model file: path layer only
+        net = _scoring_net(policy)
         t0 = time.perf_counter()
-        u = fly(base, k, seed, slots, policy, net)
+        u = fly(base, k, seed, slots, "learned" if net is not None else policy, net)
         wall = time.perf_counter() - t0
         return {"policy": policy, "uavs": k, "seed": seed, "slots": slots, "mean_urgency": float(u.mean()),
                 "std_urgency": float(u.std()), "mean_queue_bits": float("nan"), "mean_power_w": float("nan"),
@@ -106,6 +119,14 @@ def _fmt(m: float, h: float, digits: int = 1) -> str:
     return f"{m:.{digits}f} ± {h:.{digits}f}"
 
 
+def _versus(learned: tuple[float, float], rule: tuple[float, float], name: str) -> str:
+    """The learned planner against the best rule: by how much, and whether the 95 % CIs are apart."""
+    gain = 100 * (1 - learned[0] / rule[0])
+    apart = abs(learned[0] - rule[0]) > learned[1] + rule[1]
+    return (f"Learned vs the best hand-written rule ({name}): {abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'} "
+            f"mean urgency, CIs {'apart' if apart else 'overlap'} (target: >= 15 % lower, CIs apart).")
+
+
 def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ...], slots: int,
            notes: str = "") -> str:
     """The markdown report from the results folder (missing runs are listed, not invented)."""
@@ -140,13 +161,12 @@ def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ..
             lines.append(f"| {LABEL[policy]} | {len(got)} | {_fmt(*u)} | {_fmt(*s)} | {_fmt(*q, 2)} | "
                          f"{_fmt(*pw, 2)} | {sps:.0f} |")
         rules = [(ci95([g["mean_urgency"] for g in rows[(p, k)]])[0], p)
-                 for p in ("greedy", "coordinated") if rows.get((p, k))]
+                 for p in ("greedy", "coordinated", "prior") if rows.get((p, k))]
         best_rule = min(rules) if rules else None
         learned = rows.get(("learned", k))
         if best_rule is not None and learned:
-            m = ci95([g["mean_urgency"] for g in learned])[0]
-            lines += ["", f"Learned vs the best hand-written rule ({best_rule[1]}): "
-                      f"{100 * (1 - m / best_rule[0]):+.1f} % lower mean urgency (target: >= 15 %)."]
+            lines += ["", _versus(ci95([g["mean_urgency"] for g in learned]),
+                                  ci95([g["mean_urgency"] for g in rows[(best_rule[1], k)]]), best_rule[1])]
         lines += ["", f"Per-decile mean urgency at K = {k} (mean over seeds; deciles of {slots // 10} slots):", "",
                   "| policy | " + " | ".join(f"d{i + 1}" for i in range(10)) + " |", "|---|" + "---|" * 10]
         for policy in POLICY_ORDER:

@@ -26,3 +26,40 @@ def test_a_missing_notes_file_is_one_line(tmp_path: Path, capsys: pytest.Capture
     err = capsys.readouterr().err.strip()
     assert code == 2 and err == f"uavmec planner-report: --notes {missing}: no such file"
     assert not (tmp_path / "p.md").exists()
+
+
+def _result(policy: str, k: int, seed: int, urgency: float) -> dict[str, object]:
+    return {"policy": policy, "uavs": k, "seed": seed, "slots": 100, "mean_urgency": urgency, "std_urgency": 1.0,
+            "mean_queue_bits": float("nan"), "mean_power_w": float("nan"), "deciles": [urgency] * 10,
+            "wall_s": 1.0, "slots_per_s": 100.0, "train_steps": 0, "path_only": True}
+
+
+def test_the_learned_planner_is_measured_against_its_own_prior_when_that_is_the_best_rule(tmp_path: Path) -> None:
+    import json
+
+    from uavmec.planner_report import render
+
+    for seed in (0, 1, 2):
+        for policy, u in (("greedy", 100.0), ("coordinated", 95.0), ("prior", 80.0 + seed), ("learned", 79.0)):
+            p = result_path(tmp_path, policy, 9, seed, 100)
+            p.write_text(json.dumps(_result(policy, 9, seed, u + 0.1 * seed)))
+    text = render(tmp_path, tmp_path / "p.md", (9,), (0, 1, 2), 100)
+    assert "Learned vs the best hand-written rule (prior): 2.5 % lower mean urgency, CIs overlap" in text
+    for seed in (0, 1, 2):  # a learned planner worse than the rule, its CI apart from the rule's
+        result_path(tmp_path, "learned", 9, seed, 100).write_text(json.dumps(_result("learned", 9, seed, 90.0)))
+    text = render(tmp_path, tmp_path / "p.md", (9,), (0, 1, 2), 100)
+    assert "Learned vs the best hand-written rule (prior): 11.0 % higher mean urgency, CIs apart" in text
+    assert "| prior rule (the learned planner's hand-written prior, zero correction) | 3 | 81.1 ±" in text
+
+
+def test_the_prior_row_flies_the_learned_planner_with_a_zero_correction() -> None:
+    import numpy as np
+
+    from core.config import Scenario
+    from core.coverage import ScoringNet
+    from uavmec.planner_report import one_run
+    from uavmec.train import fly
+
+    got = one_run(Scenario(), "prior", 3, 5, 60)
+    want = fly(Scenario(), 3, 5, 60, "learned", ScoringNet.zeros())
+    assert got["policy"] == "prior" and got["path_only"] and got["mean_urgency"] == float(np.mean(want))
