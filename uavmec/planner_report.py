@@ -20,7 +20,7 @@ from core.config import Scenario
 from core.coverage import ScoringNet
 from uavmec.engine import RunOptions, run
 from uavmec.planner_model import DEFAULT_MODEL, load_planner
-from uavmec.train import ci95, fly
+from uavmec.train import RULES, ci95, fly, versus_best_rule
 
 POLICY_ORDER = ("random", "greedy", "coordinated", "prior", "dqn", "learned")
 RUN_ORDER = ("greedy", "coordinated", "prior", "learned", "random", "dqn")
@@ -119,14 +119,6 @@ def _fmt(m: float, h: float, digits: int = 1) -> str:
     return f"{m:.{digits}f} ± {h:.{digits}f}"
 
 
-def _versus(learned: tuple[float, float], rule: tuple[float, float], name: str) -> str:
-    """The learned planner against the best rule: by how much, and whether the 95 % CIs are apart."""
-    gain = 100 * (1 - learned[0] / rule[0])
-    apart = abs(learned[0] - rule[0]) > learned[1] + rule[1]
-    return (f"Learned vs the best hand-written rule ({name}): {abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'} "
-            f"mean urgency, CIs {'apart' if apart else 'overlap'} (target: >= 15 % lower, CIs apart).")
-
-
 def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ...], slots: int,
            notes: str = "") -> str:
     """The markdown report from the results folder (missing runs are listed, not invented)."""
@@ -161,12 +153,12 @@ def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ..
             lines.append(f"| {LABEL[policy]} | {len(got)} | {_fmt(*u)} | {_fmt(*s)} | {_fmt(*q, 2)} | "
                          f"{_fmt(*pw, 2)} | {sps:.0f} |")
         rules = [(ci95([g["mean_urgency"] for g in rows[(p, k)]])[0], p)
-                 for p in ("greedy", "coordinated", "prior") if rows.get((p, k))]
+                 for p in RULES if rows.get((p, k))]
         best_rule = min(rules) if rules else None
         learned = rows.get(("learned", k))
         if best_rule is not None and learned:
-            lines += ["", _versus(ci95([g["mean_urgency"] for g in learned]),
-                                  ci95([g["mean_urgency"] for g in rows[(best_rule[1], k)]]), best_rule[1])]
+            lines += ["", versus_best_rule(ci95([g["mean_urgency"] for g in learned]),
+                                           ci95([g["mean_urgency"] for g in rows[(best_rule[1], k)]]), best_rule[1])]
         lines += ["", f"Per-decile mean urgency at K = {k} (mean over seeds; deciles of {slots // 10} slots):", "",
                   "| policy | " + " | ".join(f"d{i + 1}" for i in range(10)) + " |", "|---|" + "---|" * 10]
         for policy in POLICY_ORDER:

@@ -198,14 +198,31 @@ def ci95(values: list[float]) -> tuple[float, float]:
     return float(v.mean()), float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size))
 
 
+RULES = ("greedy", "coordinated", "prior")
+"""the hand-written rules a learned planner is measured against; "prior" is its own prior alone (zero correction)."""
+
+
 def evaluate(base: Scenario, net: ScoringNet, uavs: tuple[int, ...], seeds: tuple[int, ...], slots: int,
              progress: bool = True) -> dict[int, dict[str, tuple[float, float]]]:
-    """Mean urgency (mean, 95 % CI) of greedy, coordinated and the learned net per K over the seeds."""
+    """Mean urgency (mean, 95 % CI) of every rule in RULES and of the learned net per K over the seeds."""
     out: dict[int, dict[str, tuple[float, float]]] = {}
-    jobs = [(k, p) for k in uavs for p in ("greedy", "coordinated", "learned")]
+    jobs = [(k, p) for k in uavs for p in (*RULES, "learned")]
     for k, policy in tqdm(jobs, disable=not progress, desc="evaluate", unit="policy"):
-        out.setdefault(k, {})[policy] = ci95([float(fly(base, k, s, slots, policy, net).mean()) for s in seeds])
+        flown = {"prior": ScoringNet.zeros(), "learned": net}.get(policy)  # the two that fly a scoring net
+        as_policy = "learned" if flown is not None else policy
+        out.setdefault(k, {})[policy] = ci95([float(fly(base, k, s, slots, as_policy, flown).mean()) for s in seeds])
     return out
+
+
+def versus_best_rule(learned: tuple[float, float], rule: tuple[float, float], name: str) -> str:
+    """The learned planner against the best rule (means and 95 % CI half-widths): by how much, and
+    whether the CIs are apart."""
+    gain = 100 * (1 - learned[0] / rule[0])
+    spread = learned[1] + rule[1]
+    cis = ("no CIs (one seed)" if not np.isfinite(spread)
+           else f"CIs {'apart' if abs(learned[0] - rule[0]) > spread else 'overlap'}")
+    return (f"Learned vs the best hand-written rule ({name}): {abs(gain):.1f} % {'lower' if gain >= 0 else 'higher'} "
+            f"mean urgency, {cis} (target: >= 15 % lower, CIs apart).")
 
 
 def cmd_train(base: Scenario, args: Any) -> int:
@@ -215,9 +232,9 @@ def cmd_train(base: Scenario, args: Any) -> int:
         res = evaluate(base, net, parse_ints(args.uavs), seeds, args.eval_slots, progress=not args.quiet)
         for k, row in res.items():
             cells = "  ".join(f"{p} {m:.1f} ± {h:.1f}" for p, (m, h) in row.items())
-            gain = 1.0 - row["learned"][0] / min(row["greedy"][0], row["coordinated"][0])
-            print(f"K={k}, seeds {args.eval_seeds}, {args.eval_slots} slots: {cells}  "
-                  f"(learned {100 * gain:+.1f} % below the best rule)")
+            best = min(RULES, key=lambda p: row[p][0])
+            print(f"K={k}, seeds {args.eval_seeds}, {args.eval_slots} slots: {cells}. "
+                  f"{versus_best_rule(row['learned'], row[best], best)}")
         return 0
     opts = TrainOptions(uavs=parse_ints(args.uavs), seeds=parse_ints(args.seeds), episode_slots=args.episode_slots,
                         steps=args.steps, init_seed=args.init_seed, progress=not args.quiet)

@@ -63,3 +63,23 @@ def test_the_prior_row_flies_the_learned_planner_with_a_zero_correction() -> Non
     got = one_run(Scenario(), "prior", 3, 5, 60)
     want = fly(Scenario(), 3, 5, 60, "learned", ScoringNet.zeros())
     assert got["policy"] == "prior" and got["path_only"] and got["mean_urgency"] == float(np.mean(want))
+
+
+def test_the_verdict_line_says_whether_the_cis_are_apart() -> None:
+    from uavmec.train import versus_best_rule
+
+    assert versus_best_rule((80.0, 1.0), (100.0, 2.0), "prior").startswith(
+        "Learned vs the best hand-written rule (prior): 20.0 % lower mean urgency, CIs apart")
+    assert "5.0 % higher mean urgency, CIs overlap" in versus_best_rule((105.0, 3.0), (100.0, 3.0), "greedy")
+    assert "no CIs (one seed)" in versus_best_rule((90.0, float("nan")), (100.0, float("nan")), "greedy")
+
+
+def test_train_eval_measures_the_model_against_every_rule_and_its_prior(capsys: pytest.CaptureFixture[str]) -> None:
+    from uavmec.cli import main
+
+    assert main(["train", "--eval", "--load-model", str(DEFAULT_MODEL), "--uavs", "3", "--eval-seeds", "1,2",
+                 "--eval-slots", "40", "--quiet"]) == 0
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("K=3, seeds 1,2, 40 slots: greedy ") and all(
+        f" {p} " in line for p in ("coordinated", "prior", "learned")), line
+    assert "Learned vs the best hand-written rule (" in line and "CIs " in line, line
