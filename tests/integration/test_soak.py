@@ -5,8 +5,8 @@ Bounds: every process but the cloud stops growing after its warm-up; the cloud g
 than its replay memory's frames (one 84 x 84 float32 frame per sample, K samples per path step) plus
 a margin; and the run keeps up (the real-time targets): under 0.5 % of slot-UAV pairs miss their
 deadline, and the latency from a collection to its allocation being applied is under 250 ms at p99 and
-under 1 s at most (the figures are printed). Run it on a quiet machine: at load 11-26 (other work on
-the 2 cores) the last run missed 0.21 %, p99 187 ms, but its max was 1350 ms.
+under 1 s at most (the figures are printed). Run it on a quiet machine: there it passed (0 misses, p99
+95 ms, max 350 ms); at load 11-26 (other work on the 2 cores) it missed 0.21 %, p99 187 ms, max 1350 ms.
 """
 
 from __future__ import annotations
