@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from core.config import Scenario
-from core.coverage import ScoringNet
 from uavmec.engine import RunOptions, run
 from uavmec.planner_model import DEFAULT_MODEL, load_planner
 from uavmec.train import RULES, ci95, fly, versus_best_rule
@@ -65,21 +64,14 @@ def result_path(results: Path, policy: str, k: int, seed: int, slots: int) -> Pa
     return results / f"{policy}-K{k}-seed{seed}-{slots}.json"
 
 
-def _scoring_net(policy: str) -> ScoringNet | None:
-    """The learned planner's net for "learned" (the shipped model) and "prior" (its correction at zero)."""
-    if policy == "prior":
-        return ScoringNet.zeros()
-    return load_planner(DEFAULT_MODEL)[0] if policy == "learned" else None
-
-
 def one_run(base: Scenario, policy: str, k: int, seed: int, slots: int, path_only: bool = False) -> dict[str, Any]:
     """One run's figures; path_only (not for dqn; always for the prior): the path layer alone
     (`uavmec.train.fly`), whose urgency equals a full run's (path planning never reads queues or
     allocations), without queue and power."""
     if policy == "prior" or (path_only and policy != "dqn"):  # the prior has no model file: path layer only
-        net = _scoring_net(policy)
+        net = load_planner(DEFAULT_MODEL)[0] if policy == "learned" else None
         t0 = time.perf_counter()
-        u = fly(base, k, seed, slots, "learned" if net is not None else policy, net)
+        u = fly(base, k, seed, slots, policy, net)
         wall = time.perf_counter() - t0
         return {"policy": policy, "uavs": k, "seed": seed, "slots": slots, "mean_urgency": float(u.mean()),
                 "std_urgency": float(u.std()), "mean_queue_bits": float("nan"), "mean_power_w": float("nan"),

@@ -137,10 +137,13 @@ def train(base: Scenario, opts: TrainOptions, cfg: CoverageTraining | None = Non
 
 def fly(base: Scenario, k: int, seed: int, slots: int, policy: str,
         net: ScoringNet | None = None) -> NDArray[np.float64]:
-    """Urgency per slot of a greedy (no exploration) path-layer run of the learned planner or a rule (the
-    same numbers a full engine run gives: path planning never reads queues or allocations)."""
+    """Urgency per slot of a greedy (no exploration) path-layer run of the learned planner (`net`), its
+    prior alone ("prior") or a rule (the same numbers a full engine run gives: path planning never reads
+    queues or allocations)."""
     from agents.planners import greedy_actions, random_actions
 
+    if policy == "prior":  # the learned planner's hand-written prior alone: a zero correction
+        policy, net = "learned", ScoringNet.zeros()
     world = PathWorld(base.with_(fleet={"count": k}, seed=seed))
     ids = np.arange(k)
     while len(world.urgency) < slots:
@@ -208,9 +211,7 @@ def evaluate(base: Scenario, net: ScoringNet, uavs: tuple[int, ...], seeds: tupl
     out: dict[int, dict[str, tuple[float, float]]] = {}
     jobs = [(k, p) for k in uavs for p in (*RULES, "learned")]
     for k, policy in tqdm(jobs, disable=not progress, desc="evaluate", unit="policy"):
-        flown = {"prior": ScoringNet.zeros(), "learned": net}.get(policy)  # the two that fly a scoring net
-        as_policy = "learned" if flown is not None else policy
-        out.setdefault(k, {})[policy] = ci95([float(fly(base, k, s, slots, as_policy, flown).mean()) for s in seeds])
+        out.setdefault(k, {})[policy] = ci95([float(fly(base, k, s, slots, policy, net).mean()) for s in seeds])
     return out
 
 
