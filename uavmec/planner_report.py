@@ -132,25 +132,23 @@ def render(results: Path, out: Path, uavs: tuple[int, ...], seeds: tuple[int, ..
     for k in uavs:
         lines += [f"## K = {k}", "", "| policy | runs | mean urgency | std of urgency | mean queue (Mbit) | "
                   "mean power (W) | slots/s |", "|---|---|---|---|---|---|---|"]
+        urgency: dict[str, tuple[float, float]] = {}  # each run policy's mean urgency (mean, CI half-width)
         for policy in POLICY_ORDER:
             got = rows.get((policy, k), [])
             if not got:
                 lines.append(f"| {LABEL[policy]} | 0 | (not run) | | | | |")
                 continue
-            u = ci95([g["mean_urgency"] for g in got])
+            u = urgency[policy] = ci95([g["mean_urgency"] for g in got])
             s = ci95([g["std_urgency"] for g in got])
             q = ci95([g["mean_queue_bits"] / 1e6 for g in got])
             pw = ci95([g["mean_power_w"] for g in got])
             sps = float(np.mean([g["slots_per_s"] for g in got]))
             lines.append(f"| {LABEL[policy]} | {len(got)} | {_fmt(*u)} | {_fmt(*s)} | {_fmt(*q, 2)} | "
                          f"{_fmt(*pw, 2)} | {sps:.0f} |")
-        rules = [(ci95([g["mean_urgency"] for g in rows[(p, k)]])[0], p)
-                 for p in RULES if rows.get((p, k))]
-        best_rule = min(rules) if rules else None
-        learned = rows.get(("learned", k))
-        if best_rule is not None and learned:
-            lines += ["", versus_best_rule(ci95([g["mean_urgency"] for g in learned]),
-                                           ci95([g["mean_urgency"] for g in rows[(best_rule[1], k)]]), best_rule[1])]
+        rules = [p for p in RULES if p in urgency]
+        if rules and "learned" in urgency:
+            best = min(rules, key=lambda p: urgency[p][0])
+            lines += ["", versus_best_rule(urgency["learned"], urgency[best], best)]
         lines += ["", f"Per-decile mean urgency at K = {k} (mean over seeds; deciles of {slots // 10} slots):", "",
                   "| policy | " + " | ".join(f"d{i + 1}" for i in range(10)) + " |", "|---|" + "---|" * 10]
         for policy in POLICY_ORDER:
