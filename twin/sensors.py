@@ -189,6 +189,9 @@ class Candidates(NamedTuple):
     """the sensor (run) of each entry of `multi`, 0 .. G-1."""
     multi_rank: IntArray
     """the place of each entry of `multi` within its sensor's run (0 .. m-1, m the longest run)."""
+    multi_table: IntArray
+    """(m, G): entry [rank, group] of `multi`, as a pair index; `point.size` (no pair) where a sensor has
+    fewer than m pairs. Lets `plan_cover` reduce each contested sensor's pairs over a short first axis."""
 
 
 def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m: float,
@@ -203,13 +206,23 @@ def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m:
         keep = np.asarray(active, dtype=bool)[uav]
         point, uav = point[keep], uav[keep]
     x, y = field.x_m.take(point), field.y_m.take(point)
-    ax, ay = start[:, 0].take(uav), start[:, 1].take(uav)  # 1-D takes: far cheaper than start[uav, 0]
-    dx, dy = (end[:, 0] - start[:, 0]).take(uav), (end[:, 1] - start[:, 1]).take(uav)
-    ex, ey = x - ax, y - ay
-    seg2 = dx * dx + dy * dy
-    t = np.clip(np.divide(ex * dx + ey * dy, seg2, out=np.zeros_like(seg2), where=seg2 > 0), 0.0, 1.0)
+    # squared distance from each sensor to its UAV's segment: project on the unit heading, clamp to the
+    # segment, and what is left over (1-D takes: far cheaper than start[uav, 0]; in place on two temporaries)
+    d = end - start
+    length = np.hypot(d[:, 0], d[:, 1])
+    cx = np.divide(d[:, 0], length, out=np.ones_like(length), where=length > 0).take(uav)
+    cy = np.divide(d[:, 1], length, out=np.zeros_like(length), where=length > 0).take(uav)
+    ex, ey = x - start[:, 0].take(uav), y - start[:, 1].take(uav)
+    along = ex * cx
+    along += ey * cy
+    np.clip(along, 0.0, length.take(uav), out=along)
+    ex -= along * cx
+    ey -= along * cy
+    ex *= ex
+    ey *= ey
+    ex += ey
     # within r of the segment somewhere, with a margin far above rounding
-    reach = np.flatnonzero((ex - t * dx) ** 2 + (ey - t * dy) ** 2 <= radius_m * radius_m * (1.0 + 1e-6))
+    reach = np.flatnonzero(ex <= radius_m * radius_m * (1.0 + 1e-6))
     order = reach[np.argsort(point.take(reach), kind="stable")]  # by sensor; a sensor's pairs by UAV (query order)
     point = point.take(order)
     same = point[1:] == point[:-1]
@@ -221,8 +234,10 @@ def candidates(field: SensorField, start: FloatArray, end: FloatArray, radius_m:
     if multi.size:
         new[1:] = point[multi[1:]] != point[multi[:-1]]
     group = np.cumsum(new) - 1
-    return Candidates(point, uav.take(order), x.take(order), y.take(order), multi, group,
-                      np.arange(multi.size) - np.flatnonzero(new)[group])
+    rank = np.arange(multi.size) - np.flatnonzero(new)[group]
+    table = np.full((int(rank.max(initial=0)) + 1, int(group[-1]) + 1 if multi.size else 0), point.size, dtype=np.int64)
+    table[rank, group] = multi
+    return Candidates(point, uav.take(order), x.take(order), y.take(order), multi, group, rank, table)
 
 
 def cover_among(field: SensorField, cand: Candidates, uav_xy: FloatArray, radius_m: float,
@@ -253,23 +268,21 @@ def plan_cover(field: SensorField, cand: Candidates, path_xy: FloatArray, radius
     inside = d2 <= radius_m * radius_m
     tied = np.zeros(xy.shape[0], dtype=bool)
     if cand.multi.size:  # a sensor inside two discs goes to the nearer UAV
-        im = inside[:, cand.multi]
-        g, r = cand.multi_group, cand.multi_rank
-        # Each contested sensor's pairs as one column of an (m, G) table per slot: minima over its rows.
-        table = np.full((xy.shape[0], int(r.max()) + 1, int(g[-1]) + 1), np.inf)
-        dm = np.where(im, d2[:, cand.multi], np.inf)
-        table[:, r, g] = dm
-        nearest = im & (dm == table.min(axis=1)[:, g])
-        if priority is None:
-            count = np.zeros(table.shape, dtype=np.int16)
-            count[:, r, g] = nearest
-            tied = (count.sum(axis=1) > 1).any(axis=1)
+        # Each contested sensor's pairs as one column of an (m, G) table per slot (`multi_table`; a missing
+        # pair reads inf, like a pair outside its disc): minima over its m rows.
+        pad = np.concatenate([d2, np.full((xy.shape[0], 1), np.inf)], axis=1)
+        dm = np.take(pad, cand.multi_table, axis=1)
+        dm[dm > radius_m * radius_m] = np.inf
+        least = dm.min(axis=1)
+        nearest = dm == least[:, None, :]
+        nearest &= dm < np.inf
+        if priority is None:  # a slot has a tie if its sensors have more nearest pairs than sensors in a disc
+            tied = nearest.sum(axis=(1, 2)) > (least < np.inf).sum(axis=1)
         else:  # exact ties (UAVs at equal distance): the highest random priority of the slot wins
-            rank = np.where(nearest, np.take(np.asarray(priority), cand.uav.take(cand.multi), axis=1), -1)
-            ranks = np.full(table.shape, -1, dtype=rank.dtype)
-            ranks[:, r, g] = rank
-            nearest &= rank == ranks.max(axis=1)[:, g]
-        inside[:, cand.multi] = nearest
+            uav = np.append(cand.uav, 0).take(cand.multi_table)
+            rank = np.where(nearest, np.take(np.asarray(priority), uav, axis=1), -1)
+            nearest &= rank == rank.max(axis=1)[:, None, :]
+        inside[:, cand.multi] = nearest[:, cand.multi_rank, cand.multi_group]
     return CoverPlan(inside, tied)
 
 

@@ -7,6 +7,7 @@ their own code (bench/authors_crosscheck.py).
 
 from __future__ import annotations
 
+import copy
 import json
 import sys
 from pathlib import Path
@@ -98,6 +99,27 @@ def test_gliding_moves_a_slot_at_a_time_and_covers_like_cover(seed: int, actions
         assert np.array_equal(state.coverage.sensor, ref.sensor) and np.array_equal(state.coverage.uav, ref.uav)
         assert np.array_equal(state.coverage.uncovered, ref.uncovered)
     assert np.array_equal(state.uav_xy, target)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31), actions=st.lists(st.integers(0, 8), min_size=8, max_size=8))
+def test_a_crowded_glide_hands_contested_sensors_like_cover_ties_included(seed: int, actions: list[int]) -> None:
+    # Eight UAVs within 40 m of each other (sensors inside up to eight discs), two of them on the same spot
+    # and flying the same way: exact ties at every slot, broken by the slot's random priorities as `cover` does.
+    scn = SMALL_AUTHORS.with_(fleet={"count": 8}, seed=seed % 1000)
+    rng = np.random.default_rng(seed)
+    start = np.array([300.0, 200.0]) + rng.uniform(-20, 20, (8, 2))
+    start[1], actions[1] = start[0], actions[0]
+    static, state, streams = w.make_world(scn, start)
+    for step in range(2):
+        moves = np.array(actions) if step == 0 else rng.integers(0, 9, 8)
+        moves[1] = moves[0]
+        state = w.move_uavs(static, state, waypoints(state.uav_xy, moves, scn.fleet.step_m, scn.area), streams)
+        for _ in range(scn.fleet.slots_per_step):
+            ties = copy.deepcopy(streams.ties)  # the permutation the slot is about to draw
+            state = w.run_slot(static, state, streams).state
+            ref = sn.cover(static.field, state.uav_xy, 60.0, ties)
+            assert np.array_equal(state.coverage.sensor, ref.sensor) and np.array_equal(state.coverage.uav, ref.uav)
 
 
 def test_cover_among_breaks_exact_ties_like_cover() -> None:
