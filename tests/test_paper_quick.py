@@ -99,6 +99,9 @@ def test_quick_all_decides_every_claim_and_resumes(tmp_path: Path, capsys: pytes
     assert main(["paper", "rerender", str(out)]) == 0
     assert json.loads((out / "claims.json").read_text()) == claims
     assert (out / "fig5_gamma.png").exists() and "| C19 |" in (out / "REPORT.md").read_text()
+    # results.json counts every recorded invocation's work, not the rerender's own (none)
+    done = json.loads((out / "results.json").read_text())["jobs"]
+    assert done["computed"] == 156 + 2 and done["invocations"] == 2 and done["pool_wall_s"] > 1
 
     # after an edit of the jobs' sources, rerender still renders the last run's results, and says so
     capsys.readouterr()

@@ -99,3 +99,14 @@ def test_damaged_result_is_recomputed_not_fatal(tmp_path: Path, damage: str) -> 
     assert st.load(PATH, k) is None
     assert len(said) == 1 and "unreadable" in said[0] and "recomputing" in said[0]
     assert not p.exists()
+
+
+def test_the_report_attributes_the_jobs_of_interrupted_invocations() -> None:
+    from uavmec.paper import report
+
+    run = {"computed": 526, "wall_s": 7503.0, "workers": 2, "executor": "local", "finished": "today"}
+    said = report._invocations({"jobs": 544, "invocations": [run]})
+    assert said.startswith("7503 s wall over 1 invocation(s)") and "the other 18 jobs were computed by invocations " \
+        "that were interrupted" in said
+    assert "interrupted" not in report._invocations({"jobs": 526, "invocations": [run]})
+    assert "interrupted" not in report._invocations({"jobs": 500, "invocations": [run]})  # some computed twice

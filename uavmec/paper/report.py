@@ -152,7 +152,11 @@ def _invocations(meta: dict[str, Any]) -> str:
     wall = sum(r["wall_s"] for r in runs)
     each = "; ".join(f"{r['computed']} jobs in {r['wall_s']:.0f} s on {r['workers']} {r['executor']} worker(s), "
                      f"finished {r['finished']}" for r in runs)
-    return f"{wall:.0f} s wall over {len(runs)} invocation(s) that computed them ({each})"
+    # an interrupted invocation records nothing, but its finished jobs are in the store
+    lost = meta["jobs"] - sum(r["computed"] for r in runs)
+    unrecorded = (f"; the other {lost} jobs were computed by invocations that were interrupted, whose wall time "
+                  "is not recorded") if lost > 0 else ""
+    return f"{wall:.0f} s wall over {len(runs)} invocation(s) that computed them ({each}){unrecorded}"
 
 
 class BadCompare(ValueError):

@@ -104,7 +104,12 @@ def _stamp(store: Store, man: dict[str, Any], compare: Path | None = None) -> st
 
 def _write_all(out: Path, figs: tuple[str, ...], plan: ex.Plan, res: ex.Results, meta: dict[str, Any],
                store: Store, compare: Path | None = None) -> list[dict[str, Any]]:
+    man = store.manifest()
+    runs = man.get("invocations", [])
     summ = summary.summarize(res, figs, plan)
+    if runs:  # over every recorded invocation, not only this one (a rerender computes nothing)
+        summ["jobs"] |= {"pool_wall_s": sum(r["wall_s"] for r in runs), "computed": sum(r["computed"] for r in runs),
+                         "invocations": len(runs)}
     claims = cl.decide(summ)
     other = None if compare is None else report.other_run(compare, plan.profile)
     stride = 1 if plan.quick else 10
@@ -112,8 +117,6 @@ def _write_all(out: Path, figs: tuple[str, ...], plan: ex.Plan, res: ex.Results,
     (out / "claims.json").write_text(json.dumps(claims, indent=1) + "\n")
     names = pictures(out, figs, res, summ)
     cpu_s = sum(p.cpu_s for p in res.paths.values()) + sum(r.cpu_s for r in res.replays.values())
-    man = store.manifest()
-    runs = man.get("invocations", [])
     meta = meta | {"jobs": len(res.paths) + len(res.replays), "computed": res.computed, "cpu_s": cpu_s,
                    "stride": stride, "machine": "; ".join(dict.fromkeys(r["machine"] for r in runs)) or machine(),
                    "cpus": os.cpu_count(), "invocations": runs, "profile": plan.profile,
