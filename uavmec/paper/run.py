@@ -106,10 +106,7 @@ def _write_all(out: Path, figs: tuple[str, ...], plan: ex.Plan, res: ex.Results,
                store: Store, compare: Path | None = None) -> list[dict[str, Any]]:
     man = store.manifest()
     runs = man.get("invocations", [])
-    summ = summary.summarize(res, figs, plan)
-    if runs:  # over every recorded invocation, not only this one (a rerender computes nothing)
-        summ["jobs"] |= {"pool_wall_s": sum(r["wall_s"] for r in runs), "computed": sum(r["computed"] for r in runs),
-                         "invocations": len(runs)}
+    summ = summary.summarize(res, figs, plan, runs)
     claims = cl.decide(summ)
     other = None if compare is None else report.other_run(compare, plan.profile)
     stride = 1 if plan.quick else 10

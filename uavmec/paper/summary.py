@@ -124,7 +124,10 @@ def power(res: ex.Results, plan: ex.Plan) -> dict[str, Any]:
     return out
 
 
-def summarize(res: ex.Results, figures: tuple[str, ...], plan: ex.Plan) -> dict[str, Any]:
+def summarize(res: ex.Results, figures: tuple[str, ...], plan: ex.Plan,
+              invocations: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Everything results.json holds. `invocations`: the store's recorded ones; its pool wall time and jobs
+    computed are then theirs in sum (a rerender computes nothing), otherwise this run's."""
     out: dict[str, Any] = {"format": 2, "plan": plan.as_dict(), "figures": list(figures)}
     if "coverage" in figures:
         out["coverage"] = coverage(res, plan)
@@ -136,10 +139,11 @@ def summarize(res: ex.Results, figures: tuple[str, ...], plan: ex.Plan) -> dict[
         out["buffer"] = buffer(res, plan)
     if "power" in figures:
         out["power"] = power(res, plan)
+    work = ({"pool_wall_s": sum(r["wall_s"] for r in invocations), "computed": sum(r["computed"] for r in invocations),
+             "invocations": len(invocations)} if invocations else {"pool_wall_s": res.wall_s, "computed": res.computed})
     out["jobs"] = {"paths": {k: {"wall_s": p.wall_s, "cpu_s": p.cpu_s, "train_steps": p.train_steps}
                              for k, p in res.paths.items()},
-                   "replays": {k: {"wall_s": r.wall_s, "cpu_s": r.cpu_s} for k, r in res.replays.items()},
-                   "pool_wall_s": res.wall_s, "computed": res.computed}
+                   "replays": {k: {"wall_s": r.wall_s, "cpu_s": r.cpu_s} for k, r in res.replays.items()}, **work}
     return out
 
 
