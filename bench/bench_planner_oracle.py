@@ -20,16 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from core.config import Scenario
-from core.coverage import ScoringNet, learned_actions
+from core.coverage import ScoringNet
 from uavmec.train import PathWorld
 
 PRIOR = ScoringNet.zeros()
 
 
 def prior_actions(world: PathWorld) -> NDArray[np.int64]:
-    ids = np.arange(world.scn.fleet.count)
-    return learned_actions(PRIOR, world.square(), world.state.uav_xy, world.prev_xy, ids, world.coarse(),
-                           world.scn, 0.0, [a.exploration for a in world.agents]).actions
+    return world.scored(PRIOR).actions
 
 
 def clone(world: PathWorld) -> PathWorld:

@@ -16,7 +16,7 @@ import argparse
 import numpy as np
 
 from core.config import Scenario
-from core.coverage import CORRECTION_BOUND, PRIOR_WEIGHTS, ScoringNet, learned_actions
+from core.coverage import CORRECTION_BOUND, PRIOR_WEIGHTS, ScoringNet
 from uavmec.planner_model import DEFAULT_MODEL, load_planner
 from uavmec.train import PathWorld, parse_ints
 
@@ -24,12 +24,11 @@ from uavmec.train import PathWorld, parse_ints
 def flight(k: int, seed: int, slots: int, net: ScoringNet, noise: float) -> dict[str, float]:
     """One run flying `net` (plus uniform noise of amplitude `noise` on every score)."""
     world = PathWorld(Scenario().with_(fleet={"count": k}, seed=seed))
-    ids, rng = np.arange(k), np.random.default_rng(1234 + seed)
+    rng = np.random.default_rng(1234 + seed)
     changed = decisions = 0
     gaps: list[float] = []
     while len(world.urgency) < slots:
-        sc = learned_actions(net, world.square(), world.state.uav_xy, world.prev_xy, ids, world.coarse(), world.scn,
-                             0.0, [a.exploration for a in world.agents])
+        sc = world.scored(net)
         prior = np.asarray(sc.features, dtype=np.float64) @ PRIOR_WEIGHTS
         acts = np.argmax(sc.scores + noise * rng.uniform(-1.0, 1.0, sc.scores.shape), axis=1)
         changed += int((acts != np.argmax(prior, axis=1)).sum())

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from agents.pilot import agent_streams
 from cloud.coverage_learner import CoverageLearner, CoverageTraining
 from core.config import Scenario
-from core.coverage import COARSE_CELL_M, ScoringNet, coordinated_actions, learned_actions, sole_removal
+from core.coverage import COARSE_CELL_M, Scored, ScoringNet, coordinated_actions, learned_actions, sole_removal
 from core.kinematics import waypoints
 from core.streams import Stream, rng, torch_seed
 from twin import world as w
@@ -71,6 +71,14 @@ class PathWorld:
     def coarse(self) -> NDArray[np.float64]:
         return w.urgency_grid(self.static, self.state, COARSE_CELL_M)
 
+    def scored(self, net: ScoringNet, epsilon: float = 0.0, streams: list[np.random.Generator] | None = None
+               ) -> Scored:
+        """The learned planner's scores and choices for every UAV here, exploring with `streams` (default:
+        each agent's own exploration stream, as the agents fly it)."""
+        ids = np.arange(self.scn.fleet.count)
+        return learned_actions(net, self.square(), self.state.uav_xy, self.prev_xy, ids, self.coarse(), self.scn,
+                               epsilon, [a.exploration for a in self.agents] if streams is None else streams)
+
     def fly(self, actions: NDArray[np.int64]) -> NDArray[np.float64]:
         """Move and run one path step's slots; the step's difference rewards (K,)."""
         scn = self.scn
@@ -104,15 +112,12 @@ def train(base: Scenario, opts: TrainOptions, cfg: CoverageTraining | None = Non
         seed = opts.seeds[(episode // len(opts.uavs)) % len(opts.seeds)]
         world = PathWorld(base.with_(fleet={"count": k}, seed=seed))
         learner.end_episode()
-        ids = np.arange(k)
         streams = [explore] * k
-        scored = learned_actions(net, world.square(), world.state.uav_xy, None, ids, world.coarse(), world.scn,
-                                 learner.cfg.epsilon(step), streams)
+        scored = world.scored(net, learner.cfg.epsilon(step), streams)
         losses: list[float] = []
         while len(world.urgency) < opts.episode_slots and step < opts.steps:
             reward = world.fly(scored.actions)
-            nxt = learned_actions(net, world.square(), world.state.uav_xy, world.prev_xy, ids, world.coarse(),
-                                  world.scn, learner.cfg.epsilon(step + 1), streams)
+            nxt = world.scored(net, learner.cfg.epsilon(step + 1), streams)
             learner.observe(scored.features, scored.actions, reward, nxt.features)
             loss = learner.train_step()
             if loss is not None:
@@ -147,17 +152,16 @@ def fly(base: Scenario, k: int, seed: int, slots: int, policy: str,
     world = PathWorld(base.with_(fleet={"count": k}, seed=seed))
     ids = np.arange(k)
     while len(world.urgency) < slots:
-        sq, xy = world.square(), world.state.uav_xy
+        xy = world.state.uav_xy
         if policy == "learned":
             assert net is not None
-            acts = learned_actions(net, sq, xy, world.prev_xy, ids, world.coarse(), world.scn, 0.0,
-                                   [a.exploration for a in world.agents]).actions
+            acts = world.scored(net).actions
         elif policy == "coordinated":
-            acts = coordinated_actions(sq, xy, world.scn, [a.policy for a in world.agents])
+            acts = coordinated_actions(world.square(), xy, world.scn, [a.policy for a in world.agents])
         elif policy == "random":
             acts = random_actions([a.policy for a in world.agents])
         else:
-            acts = greedy_actions(sq, xy, xy, ids, world.scn, [a.policy for a in world.agents])
+            acts = greedy_actions(world.square(), xy, xy, ids, world.scn, [a.policy for a in world.agents])
         world.fly(acts)
     return np.asarray(world.urgency[:slots])
 
