@@ -1,4 +1,5 @@
-"""`uavmec paper {coverage,alpha,gamma,buffer,power,all} --out DIR` and `uavmec paper rerender DIR`."""
+"""`uavmec paper {coverage,alpha,gamma,buffer,power,all} --out DIR`, `uavmec paper rerender DIR` and
+`uavmec paper compare NEW OLD`."""
 
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ def add_parser(sub: Any) -> None:
     pap = sub.add_parser("paper", help="the paper's figures (Figs. 4-7), claims C1-C19 and REPORT.md",
                          description="Run the paper's figures as jobs kept in a resumable store (DIR/jobs), decide "
                          "claims C1-C19 (holds / fails / undecided) and write figures and REPORT.md. Rerun the same "
-                         "command to resume; `uavmec paper rerender DIR` rebuilds everything from the store.")
-    pap.add_argument("figure", choices=("coverage", "alpha", "gamma", "buffer", "power", "all", "rerender"))
-    pap.add_argument("dir", type=Path, nargs="?", help="rerender: the output directory of an earlier run")
+                         "command to resume; `uavmec paper rerender DIR` rebuilds everything from the store; "
+                         "`uavmec paper compare NEW OLD` says whether two runs' results are the same, job by job.")
+    pap.add_argument("figure", choices=("coverage", "alpha", "gamma", "buffer", "power", "all", "rerender", "compare"))
+    pap.add_argument("dir", type=Path, nargs="?", help="rerender: the output directory of an earlier run; compare: NEW")
+    pap.add_argument("other", type=Path, nargs="?", help="compare: OLD, the run to compare NEW with")
     pap.add_argument("--out", type=Path, help="output directory (and its job store, DIR/jobs)")
     pap.add_argument("--quick", action="store_true",
                      help="smoke test: reduced horizons, seeds and runs (same code paths); its verdicts mean nothing")
@@ -52,12 +55,30 @@ def _rerender(args: argparse.Namespace, out: Path) -> list[dict[str, Any]] | str
     return f"{out} has neither a job store (jobs/run.json) nor results.json"
 
 
+def _compare(args: argparse.Namespace) -> int:
+    """Exit 0 when every job both runs hold is the same to the bit, 1 when one differs, 2 on bad input."""
+    from uavmec.paper.compare import StoreError, compare, lines
+
+    if args.dir is None or args.other is None:
+        print("uavmec paper compare: give two output directories, NEW OLD", file=sys.stderr)
+        return 2
+    try:
+        c = compare(args.dir, args.other)
+    except StoreError as e:
+        print(f"uavmec paper compare: {e}", file=sys.stderr)
+        return 2
+    print("\n".join(lines(c, args.dir, args.other)))
+    return 1 if c.differ else 0
+
+
 def cmd_paper(args: argparse.Namespace) -> int:
     from core.profiles import PROFILES
     from uavmec.paper import report
     from uavmec.paper.executors import ExecutorError
     from uavmec.paper.run import MissingJobs, OtherProfile, run_paper
 
+    if args.figure == "compare":
+        return _compare(args)
     t0 = time.perf_counter()
     if args.profile is not None and args.profile not in PROFILES:
         print(f"uavmec paper: --profile: unknown profile {args.profile!r} (known: {', '.join(PROFILES)})",
