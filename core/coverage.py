@@ -16,6 +16,14 @@ Both planners score each of a UAV's 9 actions from a few numbers about where tha
 * ``level``: log(1 + largest disc value / (mean coarse phi x 1.1e4)), the same for all actions (how stale
   the UAV's surroundings are against the whole area).
 
+The learned planner reads the square and the coarse map through a border weighting (`regime`): a point
+near the border can be covered from only part of a disc of UAV positions (half at an edge, a quarter at a
+corner), so under an even spread of UAVs its sensors are covered less often. Where the fleet's coverage
+capacity is slack (K = 9) that starves them (within 5 m of the border a duty of 0.24-0.26 against 0.39-0.42
+inside; docs/planner.md), and weighing them up by 1 / (their disc's share inside the area) feeds them;
+where capacity binds (K = 6) a disc over the border covers fewer sensors, and weighing them down
+collects more. The pull features are scaled by the regime's pull weight.
+
 Claims: the coordinated rule decides UAV by UAV (sequential conflict resolution: UAV k claims the next
 positions UAVs < k chose, the current positions of the others); the learned planner decides all UAVs at
 once and claims each other UAV's momentum prediction p + (p - p_prev), which needs no message beyond the
@@ -48,6 +56,13 @@ LOOK_AHEAD_WEIGHTS = np.array([1.0, 0.5, 0.25])
 """The coordinated rule's weights of s8, s24, s48."""
 PRIOR_WEIGHTS = np.array([1.0, 0.5, 0.25, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
 """The learned planner's fixed prior: its score is PRIOR_WEIGHTS . f + CORRECTION_BOUND tanh(MLP(f))."""
+BORDER_EXPONENT = (-0.75, 1.0)
+"""beta of the border weighting (share inside ** -beta) where the fleet's capacity binds, and where it is slack."""
+PULL_WEIGHT = (0.25, 0.5)
+"""the pull features' weight where capacity binds, and where it is slack."""
+CAPACITY_BOUND, CAPACITY_SLACK = 1.03, 1.54
+"""`capacity_ratio` of the two regimes (K = 6 and K = 9 at the defaults); linear in between (lab-chosen on
+development seeds 200-202, docs/planner.md)."""
 CORRECTION_BOUND = 0.3
 """The learned correction moves an action's score by less than this (a trust region around the prior:
 unbounded corrections learned in 5 minutes flew worse than the prior, docs/planner.md)."""
@@ -134,6 +149,47 @@ def momentum_claims(uav_xy: FloatArray, prev_xy: FloatArray | None, area: Area) 
 
 
 # ---------------------------------------------------------------------------------------------
+# The border weighting
+
+
+def capacity_ratio(scn: Scenario) -> float:
+    """The share of the area K discs cover at once over the share of slots a sensor of mean rate must be
+    covered to keep up (lam / B): below 1 no planner keeps up (docs/planner.md, "capacity")."""
+    s, area, r = scn.sensors, scn.area, scn.fleet.coverage_radius_m
+    rate = 0.25 * (s.rate_min_bits + s.rate_max_bits) * (s.rate_redraw_min + s.rate_redraw_max)
+    need = rate * s.rate_per_slot(scn.slot_s) / max(scn.upload_cap_bits, 1e-9)
+    covered = scn.fleet.count * math.pi * r * r / (area.width_m * area.height_m)
+    return covered / max(need, 1e-12)
+
+
+def regime(scn: Scenario) -> tuple[float, float]:
+    """(beta, pull weight) of the learned planner's inputs for this fleet: BORDER_EXPONENT and PULL_WEIGHT
+    interpolated linearly in `capacity_ratio` between CAPACITY_BOUND and CAPACITY_SLACK (constant outside)."""
+    t = min(1.0, max(0.0, (capacity_ratio(scn) - CAPACITY_BOUND) / (CAPACITY_SLACK - CAPACITY_BOUND)))
+    return (BORDER_EXPONENT[0] + t * (BORDER_EXPONENT[1] - BORDER_EXPONENT[0]),
+            PULL_WEIGHT[0] + t * (PULL_WEIGHT[1] - PULL_WEIGHT[0]))
+
+
+def _share_inside_1d(v: FloatArray, length: float, r: float) -> FloatArray:
+    """Share of a disc of radius r centred at coordinate v that lies within [0, length] along one axis
+    (1 minus the circular segments beyond each end; length >= 2r, so at most one end cuts)."""
+    def beyond(e: FloatArray) -> FloatArray:
+        t = np.clip(e / r, -1.0, 1.0)
+        out: FloatArray = (np.arccos(t) - t * np.sqrt(1.0 - t * t)) / math.pi
+        return out
+    return 1.0 - beyond(v) - beyond(length - v)
+
+
+def border_weights(x: FloatArray, y: FloatArray, scn: Scenario, beta: float) -> tuple[FloatArray, FloatArray]:
+    """Per-axis factors whose product at (x, y) is (share inside the area of the coverage disc there) ** -beta;
+    the share is taken as the product of the two axes' shares (exact at edges and corners), at least 1/4."""
+    r, area = scn.fleet.coverage_radius_m, scn.area
+    sx = np.maximum(_share_inside_1d(np.asarray(x, dtype=np.float64), area.width_m, r), 0.5)
+    sy = np.maximum(_share_inside_1d(np.asarray(y, dtype=np.float64), area.height_m, r), 0.5)
+    return sx ** -beta, sy ** -beta
+
+
+# ---------------------------------------------------------------------------------------------
 # Features
 
 
@@ -195,9 +251,18 @@ def features(square: FloatArray, centre: FloatArray, claimed: FloatArray, self_i
     """
     c = np.asarray(centre, dtype=np.float64).reshape(-1, 2)
     b_n = c.shape[0]
+    beta, pull_weight = regime(scn)
+    square = np.asarray(square, dtype=np.float64)
+    coarse_phi = np.asarray(coarse_phi, dtype=np.float64)
+    if beta != 0.0:
+        wx, wy = border_weights(*cell_axes(c, scn.learning), scn, beta)
+        square = square * wx[:, :, None] * wy[:, None, :]
+        g_xy = coarse_centres(scn.area, scn.area.width_m / coarse_phi.shape[0])
+        cx, cy = border_weights(g_xy[:, 0], g_xy[:, 1], scn, beta)
+        coarse_phi = coarse_phi * (cx * cy).reshape(coarse_phi.shape)
     s, share_in, share_taken = disc_values(square, c, claimed, self_id, scn)
     best = s.reshape(b_n, -1).max(axis=1) + 1e-9  # (B,)
-    g = pull(coarse_phi, c, claimed, self_id, scn)
+    g = pull(coarse_phi, c, claimed, self_id, scn) * pull_weight
     level = np.log1p(best / (float(np.mean(coarse_phi)) * 1.1e4 + 1e-9))
     hover = (np.arange(N_ACTIONS) == HOVER).astype(np.float64)
     cols = [s[:, 0] / best[:, None], s[:, 1] / best[:, None], s[:, 2] / best[:, None], g[:, 0], g[:, 1],
@@ -240,7 +305,8 @@ def coordinated_actions(square: FloatArray, uav_xy: FloatArray, scn: Scenario,
 # ---------------------------------------------------------------------------------------------
 # The learned planner's scoring network and its model file
 
-MODEL_FORMAT = "uavmec.planner/1"
+MODEL_FORMAT = "uavmec.planner/2"
+"""/2: the features read the square and coarse map through the border weighting (`regime`)."""
 MODEL_KIND = "coverage-q"
 MODEL_MAGIC = b"UAVMEC-PLANNER\n"
 

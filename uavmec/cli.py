@@ -367,6 +367,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--episode-slots", type=int, default=3000, help="system slots per episode (default 3000)")
     tr.add_argument("--steps", type=int, default=8000, help="path steps in all (default 8000)")
     tr.add_argument("--init-seed", type=int, default=0, help="seed of the network, sampling and exploration")
+    tr.add_argument("--validation-seeds", default="104,105",
+                    help="after training, the trained and the untrained net (zero correction) fly these seeds and "
+                         "the better is saved (default 104,105; 'none' keeps the trained net)")
+    tr.add_argument("--validation-slots", type=int, default=3000, help="slots per validation run (default 3000)")
     tr.add_argument("--out", type=Path, default=Path("runs/learned.planner"), help="model file to write")
     tr.add_argument("--eval", action="store_true",
                     help="evaluate --load-model (default: the shipped model) greedily against greedy and coordinated")

@@ -40,7 +40,12 @@ DESIGN = """## The planners
 - **learned**: `core.coverage.ScoringNet`. Per action nine features (the three look-ahead disc values, a
   pull towards the stale data of the UAV's own region on a coarse 20 m map of the whole area at scales
   60 and 150 m, the disc's share inside the area and inside others' claims, a hover flag, how stale the
-  surroundings are against the area). Others' next positions are predicted from their last move (no
+  surroundings are against the area). Both maps are read through a border weighting set by the fleet's
+  coverage capacity (`core.coverage.regime`): where capacity is slack (K = 9) cells near the border count
+  up to 2x (4x at a corner: one over the share of their coverage disc inside the area), because a border
+  sensor can be covered from only half a disc of positions and starves otherwise; where it binds (K = 6)
+  they count less (share ** 0.75), because a disc over the border covers fewer sensors; the pull weighs
+  0.5 and 0.25. Others' next positions are predicted from their last move (no
   message beyond the positions agents already have); the coarse map is what the twin's UrgencyMap
   carries. Score = a fixed prior (the look-ahead weights plus the pull) + 0.3 tanh(MLP 9-64-64-1), one
   network shared by all UAVs, trained centrally (`cloud.coverage_learner`: replay, Adam, Huber loss,
@@ -51,8 +56,8 @@ DESIGN = """## The planners
   anything was learned.
 - **dqn**: the paper's (84 x 84 Mnih CNN, reward = bits collected), learning online as in the paper.
 
-Where the gain comes from (lab, docs in the notes below): the pull term (global information) gives
-most of it; the learned correction has so far tied its own prior.
+Where the gain comes from (lab, docs in the notes below): the pull term (global information) and the
+border weighting give it; the learned correction has so far tied its own prior.
 """
 
 

@@ -2,8 +2,11 @@
 
 Training flies the path layer of the engine (twin.world: moves, arrivals, coverage, freshness; the
 resource allocator changes no urgency and is skipped), episode after episode over the given fleet
-sizes and seeds, with one central learner (cloud.coverage_learner) shared by every UAV. It writes the
-model file, a learning curve (PNG and CSV) and prints where it went.
+sizes and seeds, with one central learner (cloud.coverage_learner) shared by every UAV. Then it
+validates: the trained net and the untrained one (a zero correction: the prior alone) fly greedily on
+validation seeds, apart from the training and evaluation seeds, and the better is kept, so a training
+run never ships a planner worse than its prior. It writes the model file, a learning curve (PNG and
+CSV) and prints where they went and what validation chose.
 """
 
 from __future__ import annotations
@@ -38,6 +41,10 @@ class TrainOptions:
     """path steps in all (one gradient step each once the replay is warm)."""
     init_seed: int = 0
     progress: bool = True
+    validation_seeds: tuple[int, ...] = (104, 105)
+    """worlds on which the trained net must beat the untrained one to be kept (disjoint from the training
+    seeds and from the evaluation seeds 0-4 and development seeds 200-202 of docs/planner.md); () keeps it."""
+    validation_slots: int = 3000
 
 
 def parse_ints(text: str) -> tuple[int, ...]:
@@ -97,11 +104,12 @@ class PathWorld:
 
 
 def train(base: Scenario, opts: TrainOptions, cfg: CoverageTraining | None = None,
-          log: Any = None) -> tuple[ScoringNet, list[dict[str, float]]]:
-    """Train from the prior (a zero correction); returns the acting net and one curve row per episode."""
+          log: Any = None) -> tuple[ScoringNet, ScoringNet, list[dict[str, float]]]:
+    """Train from the prior (a zero correction); returns the acting net, the untrained one it started from
+    and one curve row per episode."""
     learner = CoverageLearner(cfg, init_seed=torch_seed(opts.init_seed, Stream.LEARNER_INIT),
                               rng=rng(opts.init_seed, Stream.LEARNER_SAMPLING))
-    net = learner.scoring_net()
+    net = untrained = learner.scoring_net()
     explore = rng(opts.init_seed, Stream.EXPLORATION)
     curve: list[dict[str, float]] = []
     bar = tqdm(total=opts.steps, disable=not opts.progress, unit="step", desc="train learned")
@@ -137,7 +145,16 @@ def train(base: Scenario, opts: TrainOptions, cfg: CoverageTraining | None = Non
             log(curve[-1])
         episode += 1
     bar.close()
-    return net, curve
+    return net, untrained, curve
+
+
+def validate(base: Scenario, nets: dict[str, ScoringNet], uavs: tuple[int, ...], seeds: tuple[int, ...],
+             slots: int) -> dict[str, float]:
+    """Each net's geometric mean, over fleet sizes and seeds, of a greedy path-layer run's mean urgency
+    (every run on the same worlds: the nets' difference, not the worlds')."""
+    return {name: float(np.exp(np.mean([np.log(fly(base, k, s, slots, "learned", net).mean())
+                                        for k in uavs for s in seeds])))
+            for name, net in nets.items()}
 
 
 def fly(base: Scenario, k: int, seed: int, slots: int, policy: str,
@@ -232,7 +249,7 @@ def versus_best_rule(learned: tuple[float, float], rule: tuple[float, float], na
 
 def cmd_train(base: Scenario, args: Any) -> int:
     if args.eval:
-        net, meta = load_planner(args.load_model)
+        net, _ = load_planner(args.load_model)
         seeds = parse_ints(args.eval_seeds)
         res = evaluate(base, net, parse_ints(args.uavs), seeds, args.eval_slots, progress=not args.quiet)
         for k, row in res.items():
@@ -241,17 +258,31 @@ def cmd_train(base: Scenario, args: Any) -> int:
             print(f"K={k}, seeds {args.eval_seeds}, {args.eval_slots} slots: {cells}. "
                   f"{versus_best_rule(row['learned'], row[best], best)}")
         return 0
+    validation = () if args.validation_seeds.strip().lower() == "none" else parse_ints(args.validation_seeds)
     opts = TrainOptions(uavs=parse_ints(args.uavs), seeds=parse_ints(args.seeds), episode_slots=args.episode_slots,
-                        steps=args.steps, init_seed=args.init_seed, progress=not args.quiet)
+                        steps=args.steps, init_seed=args.init_seed, progress=not args.quiet,
+                        validation_seeds=validation, validation_slots=args.validation_slots)
     t0, c0 = time.perf_counter(), time.process_time()
-    net, curve = train(base, opts)
+    net, untrained, curve = train(base, opts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    meta = {"trained_by": f"uavmec train --uavs {args.uavs} --seeds {args.seeds} --episode-slots "
-                          f"{args.episode_slots} --steps {args.steps} --init-seed {args.init_seed}",
-            "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1), "path_steps": opts.steps}
+    meta: dict[str, Any] = {
+        "trained_by": f"uavmec train --uavs {args.uavs} --seeds {args.seeds} --episode-slots {args.episode_slots} "
+                      f"--steps {args.steps} --init-seed {args.init_seed} --validation-seeds {args.validation_seeds} "
+                      f"--validation-slots {args.validation_slots}",
+        "train_wall_s": round(wall, 1), "train_cpu_s": round(cpu, 1), "path_steps": opts.steps}
+    kept = "trained"
+    if opts.validation_seeds:
+        scores = validate(base, {"trained": net, "untrained": untrained}, opts.uavs, opts.validation_seeds,
+                          opts.validation_slots)
+        kept = min(scores, key=lambda name: (scores[name], name != "trained"))  # a tie keeps the trained net
+        net = net if kept == "trained" else untrained
+        meta["validation"] = {"seeds": list(opts.validation_seeds), "slots": opts.validation_slots,
+                              "geometric_mean_urgency": {k: round(v, 3) for k, v in scores.items()}, "kept": kept}
+        print(f"validation (seeds {','.join(map(str, opts.validation_seeds))}, {opts.validation_slots} slots, K = "
+              f"{','.join(map(str, opts.uavs))}): trained {scores['trained']:.2f}, untrained (zero correction: the "
+              f"prior alone) {scores['untrained']:.2f} geometric mean urgency; keeping the {kept} net")
     save_planner(net, args.out, meta)
     csv_path, png_path = write_curve(curve, args.out)
     print(f"trained {opts.steps} path steps in {wall:.0f} s ({cpu:.0f} s of CPU) -> {args.out} "
-          f"({args.out.stat().st_size} bytes), "
-          f"curve {png_path}, {csv_path}")
+          f"({args.out.stat().st_size} bytes, the {kept} net), curve {png_path}, {csv_path}")
     return 0

@@ -10,17 +10,25 @@ import pytest
 
 from core.config import Scenario
 from core.coverage import (
+    BORDER_EXPONENT,
     FEATURES,
     MODEL_MAGIC,
+    PULL_WEIGHT,
     ModelError,
     ScoringNet,
+    border_weights,
+    capacity_ratio,
     coordinated_actions,
     disc_sums,
+    disc_values,
     features,
+    inside_mask,
     layer_shapes,
     momentum_claims,
+    regime,
     sole_removal,
 )
+from core.kinematics import action_vectors
 from twin import world as w
 from uavmec.cli import main
 from uavmec.engine import RunOptions, run
@@ -67,6 +75,58 @@ def test_features_are_bounded_and_batch_independent() -> None:
     np.testing.assert_array_equal(one[0], f[1])
 
 
+def _disc_share_inside(x: float, y: float, scn: Scenario, n: int = 801) -> float:
+    """The share of the coverage disc around (x, y) inside the area, by a fine grid (the reference)."""
+    r = scn.fleet.coverage_radius_m
+    g = np.linspace(-r, r, n)
+    gx, gy = np.meshgrid(g, g)
+    disc = gx ** 2 + gy ** 2 <= r * r
+    px, py = x + gx[disc], y + gy[disc]
+    return float(((px >= 0) & (px <= scn.area.width_m) & (py >= 0) & (py <= scn.area.height_m)).mean())
+
+
+def test_border_weights_are_the_discs_share_inside_the_area() -> None:
+    scn = Scenario()
+    for x, y in ((300.0, 200.0), (0.0, 200.0), (25.0, 200.0), (300.0, 399.0), (0.0, 0.0), (600.0, 400.0)):
+        wx, wy = border_weights(np.array([x]), np.array([y]), scn, 1.0)
+        assert 1.0 / float(wx[0] * wy[0]) == pytest.approx(_disc_share_inside(x, y, scn), abs=0.004), (x, y)
+    wx, wy = border_weights(np.array([0.0, 300.0]), np.array([0.0, 200.0]), scn, -0.75)
+    np.testing.assert_allclose(wx * wy, [0.25 ** 0.75, 1.0], rtol=1e-12)  # beta < 0 weighs the border down
+    wx, _ = border_weights(np.array([-50.0]), np.array([0.0]), scn, 1.0)
+    assert float(wx[0]) == 2.0  # outside the area (no sensors there): bounded, never inf
+
+
+def test_the_regime_follows_the_fleets_coverage_capacity() -> None:
+    base = Scenario()
+    ratio = {k: capacity_ratio(base.with_(fleet={"count": k})) for k in (3, 6, 7, 8, 9, 16)}
+    assert ratio[6] == pytest.approx(6 * np.pi * 60 ** 2 / (600 * 400) / 0.275) and ratio[6] < 1.05 < ratio[9]
+    got = {k: regime(base.with_(fleet={"count": k})) for k in ratio}
+    assert got[3] == got[6] == (BORDER_EXPONENT[0], PULL_WEIGHT[0])  # capacity binds: the border weighed down
+    assert got[9] == got[16] == (BORDER_EXPONENT[1], PULL_WEIGHT[1])  # slack: the border weighed up
+    assert got[6][0] < got[7][0] < got[8][0] < got[9][0] and got[6][1] < got[7][1] < got[8][1] < got[9][1]
+    slower = base.with_(fleet={"count": 9}, sensors={"rate_min_bits": 500.0, "rate_max_bits": 600.0})
+    assert regime(slower) == got[6]  # twice the data: K = 9 is capacity-bound too
+
+
+def test_border_weighting_turns_uavs_to_the_border_only_where_capacity_is_slack() -> None:
+    """A UAV 30 m from the west edge over evenly stale ground: a move west loses area outside the field,
+    so its free Phi is lower; weighing the border up (K = 9) narrows that gap, weighing it down (K = 6)
+    widens it, against the unweighted values."""
+    west, east = (int(np.argmin(v @ np.array([1.0, 0.0]))) for v in (action_vectors(1.0), -action_vectors(1.0)))
+    xy = np.array([[30.0, 200.0]])
+    ratios = {}
+    for k in (6, 9):
+        scn = Scenario().with_(fleet={"count": k})
+        r = scn.learning.grid
+        square = np.ones((1, r, r)) * inside_mask(xy, scn.learning, scn.area)
+        far = np.tile([[590.0, 390.0]], (k, 1))
+        coarse = np.ones((30, 20))
+        f = features(square, xy, far, np.array([0]), coarse, scn)
+        s = disc_values(square, xy, far, np.array([0]), scn)[0][0, 0]  # unweighted s8
+        ratios[k] = (f[0, west, 0] / f[0, east, 0], s[west] / s[east])
+    assert ratios[9][0] > ratios[9][1] and ratios[6][0] < ratios[6][1], ratios
+
+
 def test_coordinated_rule_is_deterministic_and_avoids_claimed_cells() -> None:
     static, state = _world()
     sq = w.square_sums(static, state, state.uav_xy)
@@ -106,7 +166,7 @@ def test_model_file_round_trip_and_bad_files(tmp_path: Path) -> None:
         "truncated": data[:-7],
         "not a uavmec planner model": b"PK\x03\x04 a torch checkpoint",
         "planner kind": data.replace(b'"kind": "coverage-q"', b'"kind": "mnih-cnn!"'),
-        "format": data.replace(b"uavmec.planner/1", b"uavmec.planner/9"),
+        "format": data.replace(b"uavmec.planner/2", b"uavmec.planner/9"),
         "too long": data + b"\x00" * 4,
     }
     for what, blob in bad.items():

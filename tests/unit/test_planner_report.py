@@ -83,3 +83,41 @@ def test_train_eval_measures_the_model_against_every_rule_and_its_prior(capsys: 
     assert line.startswith("K=3, seeds 1,2, 40 slots: greedy ") and all(
         f" {p} " in line for p in ("coordinated", "prior", "learned")), line
     assert "Learned vs the best hand-written rule (" in line and "CIs " in line, line
+
+
+def test_validation_ranks_a_planner_that_only_hovers_below_the_prior() -> None:
+    import numpy as np
+
+    from core.config import Scenario
+    from core.coverage import FEATURES, ScoringNet
+    from uavmec.train import validate
+
+    zero = ScoringNet.zeros(hidden=(4,))
+    hover = ScoringNet({k: v.copy() for k, v in zero.params.items()}, (4,))
+    h = FEATURES.index("hover")  # the correction's extremes: +0.3 on hovering, -0.3 on every move
+    hover.params["l0.weight"][0, h], hover.params["l0.weight"][1, h], hover.params["l0.bias"][1] = 50.0, -50.0, 50.0
+    hover.params["l1.weight"][0, :2] = (1.0, -1.0)
+    scores = validate(Scenario(), {"zero": zero, "hover": hover}, (9,), (104,), 600)
+    assert set(scores) == {"zero", "hover"} and all(np.isfinite(v) and v > 0 for v in scores.values())
+    assert scores["hover"] > 1.05 * scores["zero"], scores  # measured 54.1 against 48.8
+
+
+def test_train_keeps_the_net_that_validates_better_and_says_so(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from uavmec.cli import main
+    from uavmec.planner_model import load_planner
+
+    out = tmp_path / "m.planner"
+    assert main(["train", "--uavs", "3", "--seeds", "100", "--episode-slots", "100", "--steps", "40",
+                 "--validation-seeds", "104", "--validation-slots", "60", "--out", str(out), "--quiet"]) == 0
+    said = capsys.readouterr().out
+    assert "validation (seeds 104, 60 slots, K = 3): trained " in said and "keeping the trained net" in said, said
+    _, meta = load_planner(out)
+    assert meta["validation"]["kept"] == "trained" and meta["validation"]["seeds"] == [104]
+    # 40 path steps never leave the replay's warm-up: the trained net is the untrained one, and a tie keeps it
+    g = meta["validation"]["geometric_mean_urgency"]
+    assert g["trained"] == g["untrained"], g
+    assert "--validation-seeds 104" in meta["trained_by"]
+    assert main(["train", "--uavs", "3", "--seeds", "100", "--episode-slots", "100", "--steps", "20",
+                 "--validation-seeds", "none", "--out", str(out), "--quiet"]) == 0
+    assert "validation" not in capsys.readouterr().out and "validation" not in load_planner(out)[1]
