@@ -57,7 +57,8 @@ DESIGN = """## The planners
 - **dqn**: the paper's (84 x 84 Mnih CNN, reward = bits collected), learning online as in the paper.
 
 Where the gain comes from (lab, docs in the notes below): the pull term (global information) and the
-border weighting give it; the learned correction has so far tied its own prior.
+border weighting give it; no learned correction has beaten its own prior yet (the shipped model's
+correction is zero: `uavmec train`'s validation kept the untrained net).
 """
 
 
