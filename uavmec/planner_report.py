@@ -178,7 +178,7 @@ DEFAULT_NOTES = Path("docs/planner-notes.md")
 def cmd_planner_report(base: Scenario, args: Any) -> int:
     from uavmec.train import parse_ints
 
-    uavs, seeds = parse_ints(args.uavs), parse_ints(args.seeds)
+    uavs, seeds = parse_ints(args.uavs, "--uavs"), parse_ints(args.seeds, "--seeds")
     policies = tuple(p for p in RUN_ORDER if p in args.policies.split(","))
     if not args.notes.is_file() and args.notes != DEFAULT_NOTES:  # the default may be absent (no notes)
         print(f"uavmec planner-report: --notes {args.notes}: no such file", file=sys.stderr)

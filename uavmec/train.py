@@ -47,18 +47,21 @@ class TrainOptions:
     validation_slots: int = 3000
 
 
-def parse_ints(text: str) -> tuple[int, ...]:
-    """'6,9' or '100-103' or '1,4-6' -> a tuple of ints."""
+def parse_ints(text: str, what: str = "") -> tuple[int, ...]:
+    """'6,9' or '100-103' or '1,4-6' -> a tuple of ints; ValueError naming `what` (an option) otherwise."""
     out: list[int] = []
-    for part in text.split(","):
-        part = part.strip()
-        if "-" in part[1:]:
-            a, b = part.split("-", 1)
-            out += list(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part[1:]:
+                a, b = part.split("-", 1)
+                out += list(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        out = []
     if not out:
-        raise ValueError(f"no numbers in {text!r}")
+        raise ValueError(f"{what + ' ' if what else ''}{text!r} is not a list of integers (e.g. 6,9 or 100-103)")
     return tuple(out)
 
 
@@ -250,16 +253,18 @@ def versus_best_rule(learned: tuple[float, float], rule: tuple[float, float], na
 def cmd_train(base: Scenario, args: Any) -> int:
     if args.eval:
         net, _ = load_planner(args.load_model)
-        seeds = parse_ints(args.eval_seeds)
-        res = evaluate(base, net, parse_ints(args.uavs), seeds, args.eval_slots, progress=not args.quiet)
+        seeds = parse_ints(args.eval_seeds, "--eval-seeds")
+        res = evaluate(base, net, parse_ints(args.uavs, "--uavs"), seeds, args.eval_slots, progress=not args.quiet)
         for k, row in res.items():
             cells = "  ".join(f"{p} {m:.1f} ± {h:.1f}" for p, (m, h) in row.items())
             best = min(RULES, key=lambda p: row[p][0])
             print(f"K={k}, seeds {args.eval_seeds}, {args.eval_slots} slots: {cells}. "
                   f"{versus_best_rule(row['learned'], row[best], best)}")
         return 0
-    validation = () if args.validation_seeds.strip().lower() == "none" else parse_ints(args.validation_seeds)
-    opts = TrainOptions(uavs=parse_ints(args.uavs), seeds=parse_ints(args.seeds), episode_slots=args.episode_slots,
+    validation = (() if args.validation_seeds.strip().lower() == "none"
+                  else parse_ints(args.validation_seeds, "--validation-seeds"))
+    opts = TrainOptions(uavs=parse_ints(args.uavs, "--uavs"), seeds=parse_ints(args.seeds, "--seeds"),
+                        episode_slots=args.episode_slots,
                         steps=args.steps, init_seed=args.init_seed, progress=not args.quiet,
                         validation_seeds=validation, validation_slots=args.validation_slots)
     t0, c0 = time.perf_counter(), time.process_time()

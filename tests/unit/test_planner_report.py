@@ -121,3 +121,6 @@ def test_train_keeps_the_net_that_validates_better_and_says_so(tmp_path: Path,
     assert main(["train", "--uavs", "3", "--seeds", "100", "--episode-slots", "100", "--steps", "20",
                  "--validation-seeds", "none", "--out", str(out), "--quiet"]) == 0
     assert "validation" not in capsys.readouterr().out and "validation" not in load_planner(out)[1]
+    assert main(["train", "--validation-seeds", "104,x", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "uavmec: error: --validation-seeds '104,x' is not a list of integers (e.g. 6,9 or 100-103)", err
