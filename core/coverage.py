@@ -133,10 +133,15 @@ def inside_mask(centre: FloatArray, learn: Learning, area: Area) -> NDArray[np.b
     return in_x[:, :, None] & in_y[:, None, :]
 
 
+def coarse_axes(area: Area, cell_m: float = COARSE_CELL_M) -> tuple[FloatArray, FloatArray]:
+    """The coarse map's cell-centre coordinates along x (nx,) and y (ny,)."""
+    nx, ny = int(np.ceil(area.width_m / cell_m)), int(np.ceil(area.height_m / cell_m))
+    return (np.arange(nx) + 0.5) * cell_m, (np.arange(ny) + 0.5) * cell_m
+
+
 def coarse_centres(area: Area, cell_m: float = COARSE_CELL_M) -> FloatArray:
     """(nx * ny, 2) centres of the coarse map's cells, x-major (the order of `urgency_grid(...).ravel()`)."""
-    nx, ny = int(np.ceil(area.width_m / cell_m)), int(np.ceil(area.height_m / cell_m))
-    gx, gy = np.meshgrid((np.arange(nx) + 0.5) * cell_m, (np.arange(ny) + 0.5) * cell_m, indexing="ij")
+    gx, gy = np.meshgrid(*coarse_axes(area, cell_m), indexing="ij")
     return np.stack([gx.ravel(), gy.ravel()], axis=1)
 
 
@@ -257,9 +262,8 @@ def features(square: FloatArray, centre: FloatArray, claimed: FloatArray, self_i
     if beta != 0.0:
         wx, wy = border_weights(*cell_axes(c, scn.learning), scn, beta)
         square = square * wx[:, :, None] * wy[:, None, :]
-        g_xy = coarse_centres(scn.area, scn.area.width_m / coarse_phi.shape[0])
-        cx, cy = border_weights(g_xy[:, 0], g_xy[:, 1], scn, beta)
-        coarse_phi = coarse_phi * (cx * cy).reshape(coarse_phi.shape)
+        cx, cy = border_weights(*coarse_axes(scn.area, scn.area.width_m / coarse_phi.shape[0]), scn, beta)
+        coarse_phi = coarse_phi * (cx[:, None] * cy[None, :])
     s, share_in, share_taken = disc_values(square, c, claimed, self_id, scn)
     best = s.reshape(b_n, -1).max(axis=1) + 1e-9  # (B,)
     g = pull(coarse_phi, c, claimed, self_id, scn) * pull_weight
