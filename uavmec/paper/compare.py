@@ -18,6 +18,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from uavmec.paper.store import read_meta
+
 PROVENANCE = ("key", "code", "worker_code", "wall_s", "cpu_s", "float_env")
 """meta fields that say how a result was computed, not what it is."""
 
@@ -55,8 +57,7 @@ def read_store(out: Path, unreadable: list[str]) -> dict[str, Result]:
     found: dict[str, Result] = {}
     for p in sorted(jobs.glob("*.npz")):
         try:
-            with np.load(p, allow_pickle=False) as z:
-                meta = json.loads(bytes(z["meta"]).decode())
+            meta = read_meta(p)
             found[identity(meta)] = Result(p, meta)
         except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
             unreadable.append(f"{p} ({type(e).__name__})")

@@ -87,8 +87,7 @@ class Store:
     def _why_missing(self, job: jb.Job, key: str) -> None:
         for other in self.dir.glob(f"{_safe(job.key)}.*.npz"):
             try:
-                with np.load(other, allow_pickle=False) as z:
-                    meta = json.loads(bytes(z["meta"]).decode())
+                meta = read_meta(other)
             except Exception:
                 continue
             profile = meta.get("spec", {}).get("profile", jb.DEFAULT_PROFILE)
@@ -151,6 +150,13 @@ class Store:
     def manifest(self) -> dict[str, Any]:
         out: dict[str, Any] = json.loads((self.dir / "run.json").read_text())
         return out
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    """The metadata a stored result records (its job, key, code, figures); numpy's and json's errors as raised."""
+    with np.load(path, allow_pickle=False) as z:
+        meta: dict[str, Any] = json.loads(bytes(z["meta"]).decode())
+    return meta
 
 
 def _encode(out: jb.Out, meta: dict[str, Any]) -> dict[str, Any]:
