@@ -279,8 +279,8 @@ def cmd_train(base: Scenario, args: Any) -> int:
     if opts.validation_seeds:
         scores = validate(base, {"trained": net, "untrained": untrained}, opts.uavs, opts.validation_seeds,
                           opts.validation_slots)
-        kept = min(scores, key=lambda name: (scores[name], name != "trained"))  # a tie keeps the trained net
-        net = net if kept == "trained" else untrained
+        if scores["untrained"] < scores["trained"]:  # a tie keeps the trained net
+            net, kept = untrained, "untrained"
         meta["validation"] = {"seeds": list(opts.validation_seeds), "slots": opts.validation_slots,
                               "geometric_mean_urgency": {k: round(v, 3) for k, v in scores.items()}, "kept": kept}
         print(f"validation (seeds {','.join(map(str, opts.validation_seeds))}, {opts.validation_slots} slots, K = "
