@@ -356,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("sim", help="run the whole model in this process (fast, deterministic)")
     add_scenario_args(sim)
+    sim.add_argument("--serial", action="store_true",
+                     help="allocate in this process too (by default a forked child runs the allocation and "
+                          "queues beside the sensors and planners on a multi-core machine: the same numbers)")
     sim.set_defaults(func=cmd_sim)
 
     tr = sub.add_parser("train", help="train the learned coverage planner offline (or --eval a model)")

@@ -22,7 +22,7 @@ from agents.pilot import AgentStreams, Choice, agent_streams, decide, observatio
 from cloud.coverage_learner import CoverageLearner
 from cloud.learning import FrameChain, Transition, make_coverage_learner, make_learner
 from cloud.network import acting_params
-from core.allocate import Allocate, allocate_and_serve, allocator_for
+from core.allocate import Allocate
 from core.arrays import FloatArray
 from core.books import Books
 from core.choices import needs_square
@@ -35,6 +35,7 @@ from core.qnet import ActingNet, Policy
 from core.reward import path_step_reward
 from twin import world as w
 from twin.planner_feed import coarse_map, step_rewards
+from uavmec.edge_lane import EdgeFold, EdgeLane, open_edge
 from uavmec.options import RunOptions
 from uavmec.planner_model import load_planner, save_planner
 from uavmec.runlog import RunLog
@@ -66,31 +67,65 @@ class Flown(NamedTuple):
 SlotHook = Callable[[int, w.SlotOutcome, QueueStep, SlotAllocation, FloatArray], None]
 
 
+class PathFlown(NamedTuple):
+    """What a path step's slots leave in the path layer."""
+
+    state: w.WorldState
+    collected_bits: NDArray[np.int64]
+    """(n, K) A_u,k(t) of each slot."""
+    gain: FloatArray
+    """(n, K) Gamma_k(t) of each slot."""
+
+
+PathHook = Callable[[int, w.SlotOutcome, FloatArray], None]
+
+
+def fly_path(scn: Scenario, static: w.WorldStatic, state: w.WorldState, streams: w.WorldStreams,
+             actions: NDArray[np.int64], first_slot: int, n: int, on_slot: PathHook | None = None) -> PathFlown:
+    """MODEL.md §1.9 steps 3-5 without the edge: move the UAVs to their actions' waypoints, then run the
+    step's n slots of arrivals and collection. `on_slot(t, outcome, uav_xy)` sees each slot."""
+    state = w.move_uavs(static, state, waypoints(state.uav_xy, actions, scn.fleet.step_m, scn.area), streams)
+    k = len(actions)
+    collected = np.zeros((n, k), dtype=np.int64)
+    gain = np.zeros((n, k))
+    for i, t in enumerate(range(first_slot, first_slot + n)):
+        out = w.run_slot(static, state, streams)
+        state = out.state
+        collected[i], gain[i] = out.collected_bits, out.gain
+        if on_slot is not None:
+            on_slot(t, out, state.uav_xy)
+    return PathFlown(state, collected, gain)
+
+
 def fly_step(scn: Scenario, static: w.WorldStatic, state: w.WorldState, streams: w.WorldStreams,
              queue: NDArray[np.int64], actions: NDArray[np.int64], first_slot: int, n: int,
              alloc: Allocate, on_slot: SlotHook | None = None) -> Flown:
-    """MODEL.md §1.9 steps 3-5: move the UAVs to their actions' waypoints, then run the step's n system
-    slots (arrivals, collection, per-slot allocation, queues). `on_slot(t, outcome, served, alloc,
-    uav_xy)` sees each slot."""
-    state = w.move_uavs(static, state, waypoints(state.uav_xy, actions, scn.fleet.step_m, scn.area), streams)
-    collected = np.zeros(len(queue), dtype=np.int64)
-    processed = offloaded = 0
-    for t in range(first_slot, first_slot + n):
-        out = w.run_slot(static, state, streams)
-        state = out.state
-        a, served = allocate_and_serve(alloc, queue, out.collected_bits, out.gain, scn)
-        queue = served.queue_bits
-        processed += int(served.processed_bits.sum())
-        offloaded += int(served.offloaded_bits.sum())
-        collected += out.collected_bits
+    """MODEL.md §1.9 steps 3-5: `fly_path`, then each slot's allocation and queues (`EdgeFold`).
+    `on_slot(t, outcome, served, alloc, uav_xy)` sees each slot."""
+    seen: list[tuple[int, w.SlotOutcome, FloatArray]] = []
+    path = fly_path(scn, static, state, streams, actions, first_slot, n,
+                    None if on_slot is None else lambda t, out, xy: seen.append((t, out, xy)))
+    fold = EdgeFold(scn, alloc, n, queue)
+    for i in range(n):
+        a, served = fold.step(path.collected_bits[i], path.gain[i])
         if on_slot is not None:
-            on_slot(t, out, served, a, state.uav_xy)
-    return Flown(state, queue, collected, processed, offloaded)
+            on_slot(*seen[i][:2], served, a, seen[i][2])
+    return Flown(path.state, fold.queue, path.collected_bits.sum(axis=0), fold.processed_bits, fold.offloaded_bits)
 
 
 def run(scn: Scenario, opts: RunOptions) -> RunResult:
-    """Run `opts.slots` system slots of the scenario in this process."""
+    """Run `opts.slots` system slots of the scenario in this process (`opts.pipeline`: its edge layer in a
+    forked child, `uavmec.edge_lane`)."""
     t0 = time.perf_counter()
+    # The edge layer first: a forked child must start before torch (the learners) runs threads.
+    edge = open_edge(scn, opts.alloc, opts.slots, opts.pipeline)
+    try:
+        return _run(scn, opts, edge, t0)
+    finally:
+        edge.close()
+
+
+def _run(scn: Scenario, opts: RunOptions, edge: EdgeLane, t0: float) -> RunResult:
     k, sps = scn.fleet.count, scn.fleet.slots_per_step
     static, state, streams = w.make_world(scn)
     agents = [agent_streams(scn.seed, i) for i in range(k)]
@@ -101,11 +136,7 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
            if learner is not None else None)
     learning = dqn and opts.learn
     planner = CoveragePlanner(scn, opts) if opts.policy in ("coordinated", "learned") else None
-    alloc = allocator_for(scn, opts.alloc)
-    weights = np.full(k, 1.0 / k)
     log = RunLog.empty(opts.slots, k)
-    queue = np.zeros(k, dtype=np.int64)
-    processed = offloaded = 0
     losses: list[float] = []
     pending: Transition | None = None
     frames = FrameChain()
@@ -125,32 +156,32 @@ def run(scn: Scenario, opts: RunOptions) -> RunResult:
         n = min(sps, opts.slots - slot)
         phi_start = state.sensors.staleness
 
-        def on_slot(t: int, out: w.SlotOutcome, served: QueueStep, a: SlotAllocation, xy: FloatArray,
-                    actions: NDArray[np.int64] = choice.actions) -> None:
-            log.record(t, out.urgency, xy, actions, served.queue_bits, served.power_w, weights,
-                       out.collected_bits, out.gain, a)
+        def on_slot(t: int, out: w.SlotOutcome, xy: FloatArray, actions: NDArray[np.int64] = choice.actions) -> None:
+            log.record_path(t, out.urgency, xy, actions, out.collected_bits, out.gain)
 
-        flown = fly_step(scn, static, state, streams, queue, choice.actions, slot, n, alloc, on_slot)
-        state, queue, collected = flown.state, flown.queue_bits, flown.collected_bits
-        processed += flown.processed_bits
-        offloaded += flown.offloaded_bits
+        flown = fly_path(scn, static, state, streams, choice.actions, slot, n, on_slot)
+        edge.push(flown.collected_bits, flown.gain)
+        state = flown.state
         slot += n
         bar.update(n)
         if learning and choice.observation is not None:
             pending = Transition(choice.observation, None, choice.actions,
-                                 path_step_reward(collected, scn.learning))
+                                 path_step_reward(flown.collected_bits.sum(axis=0), scn.learning))
         if planner is not None:
             planner.flown(static, phi_start, state, n)
         step += 1
         if opts.progress and step % 20 == 0:
-            bar.set_postfix(urgency=f"{log.urgency[slot - 1]:.1f}", queue=f"{log.queue_bits[slot - 1].mean():.3g}")
+            bar.set_postfix(urgency=f"{log.urgency[slot - 1]:.1f}", queue=f"{edge.queue_mean():.3g}")
     if pending is not None and learner is not None:  # the last step's transition, as Alg. 1 would
         last = observation_of(w.square_sums(static, state, state.uav_xy), state.uav_xy, ids, scn)
         loss = frames.learn(learner, pending, last, step)
         losses += [] if loss is None else [loss]
+    edged = edge.finish()
     bar.close()
+    log.take_edge(edged.arrays)
     state = w.flush(static, state, streams)
-    books = Books(state.generated_bits, w.sensor_buffer_bits(state), int(queue.sum()), processed, offloaded)
+    books = Books(state.generated_bits, w.sensor_buffer_bits(state), int(edged.queue_bits.sum()),
+                  edged.processed_bits, edged.offloaded_bits)
     if opts.save_model is not None and learner is not None:
         learner.save(opts.save_model)
     if planner is not None:

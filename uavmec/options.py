@@ -29,6 +29,9 @@ class RunOptions:
     """dqn: a learner checkpoint; learned: a planner model file (default: the shipped one)."""
     save_model: Path | None = None
     progress: bool = True
+    pipeline: bool = False
+    """run the edge layer (allocation, queues) in a forked child beside the path layer: the same numbers,
+    in about the slower layer's time on two cores (`uavmec.edge_lane`); `uavmec sim` sets it unless --serial."""
 
     def __post_init__(self) -> None:
         if self.slots < 1:

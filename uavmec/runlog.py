@@ -30,6 +30,10 @@ class _Alloc(Protocol):
     def share(self) -> FloatArray: ...
 
 
+EDGE_FIELDS = ("queue_bits", "power_w", "weighted_power_w", "f_hz", "p_w", "share")
+"""The fields `RunLog.record_edge` fills; the path layer never reads them."""
+
+
 @dataclass
 class RunLog:
     """Arrays over slots t (first axis, T) and UAVs k (second axis, K)."""
@@ -75,18 +79,36 @@ class RunLog:
     def record(self, t: int, urgency: float, uav_xy: FloatArray, actions: NDArray[np.int64],
                queue_bits: NDArray[np.int64], power_w: FloatArray, weights: FloatArray,
                collected_bits: NDArray[np.int64], gain: FloatArray, alloc: _Alloc) -> None:
+        self.record_path(t, urgency, uav_xy, actions, collected_bits, gain)
+        self.record_edge(t, queue_bits, power_w, weights, alloc)
+
+    def record_path(self, t: int, urgency: float, uav_xy: FloatArray, actions: NDArray[np.int64],
+                    collected_bits: NDArray[np.int64], gain: FloatArray) -> None:
+        """Slot t's path layer: what the sensors, the planners and the channel did."""
         self.urgency[t] = urgency
         self.uav_x_m[t] = uav_xy[:, 0]
         self.uav_y_m[t] = uav_xy[:, 1]
         self.action[t] = actions
+        self.collected_bits[t] = collected_bits
+        self.gain[t] = gain
+
+    def record_edge(self, t: int, queue_bits: NDArray[np.int64], power_w: FloatArray, weights: FloatArray,
+                    alloc: _Alloc) -> None:
+        """Slot t's edge layer (`EDGE_FIELDS`): the allocation and the queues it left."""
         self.queue_bits[t] = queue_bits
         self.power_w[t] = power_w
         self.weighted_power_w[t] = float(np.dot(weights, power_w))
-        self.collected_bits[t] = collected_bits
-        self.gain[t] = gain
         self.f_hz[t] = alloc.f_hz
         self.p_w[t] = alloc.p_w
         self.share[t] = alloc.share
+
+    def edge_arrays(self) -> dict[str, NDArray[Any]]:
+        return {name: getattr(self, name) for name in EDGE_FIELDS}
+
+    def take_edge(self, arrays: dict[str, NDArray[Any]]) -> None:
+        """The edge layer's fields from another log of the same run (`edge_arrays`)."""
+        for name in EDGE_FIELDS:
+            getattr(self, name)[...] = arrays[name]
 
     def truncated(self, slots: int) -> RunLog:
         """The first `slots` slots (a run stopped early)."""
