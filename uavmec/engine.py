@@ -109,7 +109,8 @@ def fly_step(scn: Scenario, static: w.WorldStatic, state: w.WorldState, streams:
     for i in range(n):
         a, served = fold.step(path.collected_bits[i], path.gain[i])
         if on_slot is not None:
-            on_slot(*seen[i][:2], served, a, seen[i][2])
+            t, out, xy = seen[i]
+            on_slot(t, out, served, a, xy)
     return Flown(path.state, fold.queue, path.collected_bits.sum(axis=0), fold.processed_bits, fold.offloaded_bits)
 
 

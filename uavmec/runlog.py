@@ -76,12 +76,6 @@ class RunLog:
     def uavs(self) -> int:
         return int(self.uav_x_m.shape[1])
 
-    def record(self, t: int, urgency: float, uav_xy: FloatArray, actions: NDArray[np.int64],
-               queue_bits: NDArray[np.int64], power_w: FloatArray, weights: FloatArray,
-               collected_bits: NDArray[np.int64], gain: FloatArray, alloc: _Alloc) -> None:
-        self.record_path(t, urgency, uav_xy, actions, collected_bits, gain)
-        self.record_edge(t, queue_bits, power_w, weights, alloc)
-
     def record_path(self, t: int, urgency: float, uav_xy: FloatArray, actions: NDArray[np.int64],
                     collected_bits: NDArray[np.int64], gain: FloatArray) -> None:
         """Slot t's path layer: what the sensors, the planners and the channel did."""
