@@ -354,7 +354,7 @@ def cmd_schema(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="uavmec", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
-    sim = sub.add_parser("sim", help="run the whole model in this process (fast, deterministic)")
+    sim = sub.add_parser("sim", help="run the whole model in one engine (fast, deterministic)")
     add_scenario_args(sim)
     sim.add_argument("--serial", action="store_true",
                      help="allocate in this process too (by default a forked child runs the allocation and "

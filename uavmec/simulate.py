@@ -23,7 +23,7 @@ def run_meta(scn: Scenario, opts: RunOptions, result: RunResult) -> dict[str, An
 
 def simulate(scn: Scenario, args: argparse.Namespace) -> dict[str, Any]:
     configure_torch(1)
-    opts = dataclasses.replace(options_from_args(args), pipeline=not args.serial and (os.cpu_count() or 1) > 1)
+    opts = dataclasses.replace(options_from_args(args), pipeline=not args.serial and len(os.sched_getaffinity(0)) > 1)
     result = run(scn, opts)
     summary = summarize(result.log, result.books, run_meta(scn, opts, result), result.wall_s)
     write_outputs(args.out, result.log, summary, urgency_grid(result.static, result.final),

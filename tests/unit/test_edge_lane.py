@@ -108,3 +108,24 @@ def test_the_child_ends_with_a_killed_parent() -> None:
         assert _gone(child)
     finally:
         parent.kill()
+
+
+def test_sim_forks_its_edge_layer_unless_serial(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`uavmec sim` pipelines on a multi-core machine; --serial runs one process; the files are the same."""
+    from uavmec import edge_lane as lane
+    from uavmec.cli import main
+
+    forked: list[bool] = []
+    real_open = lane.open_edge
+
+    def spy(scn, alloc, slots, fork):  # type: ignore[no-untyped-def]
+        forked.append(fork)
+        return real_open(scn, alloc, slots, fork)
+
+    monkeypatch.setattr("uavmec.engine.open_edge", spy)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    base = ["sim", "--uavs", "3", "--slots", "60", "--seed", "4", "--quiet", "--no-pictures"]
+    assert main([*base, "--out", str(tmp_path / "p")]) == 0
+    assert main([*base, "--out", str(tmp_path / "s"), "--serial"]) == 0
+    assert forked == [True, False]
+    assert (tmp_path / "p" / "timeseries.csv").read_bytes() == (tmp_path / "s" / "timeseries.csv").read_bytes()
