@@ -140,6 +140,15 @@ def check_model(policy: str, path: Path | None) -> list[str]:
     return []
 
 
+def check_sim(*, policy: str, load_model: Path | None, save_model: Path | None, out: Path) -> None:
+    """What `uavmec sim` checks before it starts (and forks its allocation process): the model and
+    output files; PreflightError with one line per problem."""
+    problems = [*check_model(policy, load_model), *check_output_dir("--save-model", save_model),
+                *check_output_dir("--out", out / "summary.json")]
+    if problems:
+        raise PreflightError(problems)
+
+
 def check_up(*, policy: str, load_model: Path | None, save_model: Path | None, mavlink_key: Path | None,
              gcs: str | None, record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float) -> None:
     """What `uavmec up` checks before it starts anything: files (model, key, outputs), MAVLink URLs,

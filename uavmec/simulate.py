@@ -12,6 +12,7 @@ from core.config import Scenario, save_scenario
 from twin.world import urgency_grid
 from uavmec.engine import RunResult, run
 from uavmec.options import RunOptions, options_from_args
+from uavmec.preflight import check_sim
 from uavmec.runlog import run_identity, summarize, write_outputs
 
 
@@ -22,8 +23,9 @@ def run_meta(scn: Scenario, opts: RunOptions, result: RunResult) -> dict[str, An
 
 
 def simulate(scn: Scenario, args: argparse.Namespace) -> dict[str, Any]:
-    configure_torch(1)
     opts = dataclasses.replace(options_from_args(args), pipeline=not args.serial and len(os.sched_getaffinity(0)) > 1)
+    check_sim(policy=opts.policy, load_model=opts.load_model, save_model=opts.save_model, out=args.out)
+    configure_torch(1)
     result = run(scn, opts)
     summary = summarize(result.log, result.books, run_meta(scn, opts, result), result.wall_s)
     write_outputs(args.out, result.log, summary, urgency_grid(result.static, result.final),

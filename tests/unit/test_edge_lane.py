@@ -129,3 +129,23 @@ def test_sim_forks_its_edge_layer_unless_serial(tmp_path: Path, monkeypatch: pyt
     assert main([*base, "--out", str(tmp_path / "s"), "--serial"]) == 0
     assert forked == [True, False]
     assert (tmp_path / "p" / "timeseries.csv").read_bytes() == (tmp_path / "s" / "timeseries.csv").read_bytes()
+
+
+def test_sim_checks_its_files_before_it_forks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """A bad --load-model is one line, before any process (the allocation child included) starts."""
+    from uavmec.cli import main
+
+    def no_fork(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr("uavmec.engine.open_edge", no_fork)
+    bad = tmp_path / "bad.planner"
+    bad.write_bytes(b"not a model")
+    base = ["sim", "--uavs", "3", "--slots", "10", "--quiet", "--out", str(tmp_path / "out")]
+    assert main([*base, "--policy", "learned", "--load-model", str(bad)]) == 2
+    assert main([*base, "--policy", "dqn", "--load-model", str(tmp_path / "missing.ckpt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"uavmec: error: --load-model: planner model {bad}: not a uavmec planner model (no UAVMEC-PLANNER "
+                   "header; a dqn checkpoint goes with --policy dqn)",
+                   f"uavmec: error: --load-model {tmp_path / 'missing.ckpt'}: no such file"]
