@@ -140,11 +140,16 @@ def check_model(policy: str, path: Path | None) -> list[str]:
     return []
 
 
+def run_file_problems(policy: str, load_model: Path | None, save_model: Path | None, out: Path) -> list[str]:
+    """The files every run names (`sim` and `up`): the model it loads, the model and the run files it writes."""
+    return [*check_model(policy, load_model), *check_output_dir("--save-model", save_model),
+            *check_output_dir("--out", out / "summary.json")]
+
+
 def check_sim(*, policy: str, load_model: Path | None, save_model: Path | None, out: Path) -> None:
-    """What `uavmec sim` checks before it starts (and forks its allocation process): the model and
-    output files; PreflightError with one line per problem."""
-    problems = [*check_model(policy, load_model), *check_output_dir("--save-model", save_model),
-                *check_output_dir("--out", out / "summary.json")]
+    """What `uavmec sim` checks before it starts (and forks its allocation process): `run_file_problems`;
+    PreflightError with one line per problem."""
+    problems = run_file_problems(policy, load_model, save_model, out)
     if problems:
         raise PreflightError(problems)
 
@@ -153,9 +158,8 @@ def check_up(*, policy: str, load_model: Path | None, save_model: Path | None, m
              gcs: str | None, record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float) -> None:
     """What `uavmec up` checks before it starts anything: files (model, key, outputs), MAVLink URLs,
     endpoints; PreflightError with one line per problem."""
-    problems = [*check_model(policy, load_model), *check_output_dir("--save-model", save_model),
-                *check_key_file(mavlink_key), *check_udp_url("--gcs", gcs),
-                *check_output_dir("--record", record), *check_output_dir("--out", out / "summary.json")]
+    problems = [*run_file_problems(policy, load_model, save_model, out), *check_key_file(mavlink_key),
+                *check_udp_url("--gcs", gcs), *check_output_dir("--record", record)]
     if connect_timeout_s <= 0:
         problems.append(f"--connect-timeout {connect_timeout_s:g}: must be > 0")
     if not problems:  # probe the endpoints last: a probe takes time when nothing answers
