@@ -18,16 +18,16 @@ import sys
 from cloud.network import configure_torch
 from core.config import Scenario
 from uavmec.engine import RunOptions, run
+from uavmec.train import parse_ints
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", default="0-4", help="first-last seeds (default 0-4)")
+    ap.add_argument("--seeds", default="0-4", help="seeds, e.g. 0-4 or 1,3 (default 0-4)")
     ap.add_argument("--slots", type=int, default=4000)
     ap.add_argument("--uavs", type=int, default=9)
     args = ap.parse_args()
-    first, _, last = args.seeds.partition("-")
-    seeds = range(int(first), int(last or first) + 1)
+    seeds = parse_ints(args.seeds, "--seeds")
     configure_torch(1)
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     rates: dict[bool, list[float]] = {True: [], False: []}
