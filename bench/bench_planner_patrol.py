@@ -1,0 +1,114 @@
+"""Does a fleet-wide patrol beat the learned planner's prior? (issue 12; docs/planner-notes.md)
+
+The patrol: `--lanes` horizontal lanes, evenly spaced from `--lane-inset` m off the top to as far off the
+bottom, joined in pairs into racetracks that turn `--turn-inset` m from the sides. The UAVs are shared out
+among the racetracks and spread evenly along each; every one's progress along its loop is locked to a phase
+moving `--phase-step` m per path step, so their spacing never collapses. Across the lane a UAV may stray up
+to `--lateral` m, choosing among the moves that keep it within `--tolerance` m of its phase the one the
+prior scores best (0: it flies the lane itself). Path layer, no exploration. It flies the prior over the
+same seeds and prints both runs' mean urgency and deciles. No assertions.
+
+Run: OMP_NUM_THREADS=1 python bench/bench_planner_patrol.py [--uavs 9] [--seeds 200-202] [--slots 10000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from core.config import Scenario
+from core.coverage import ScoringNet
+from core.kinematics import action_vectors
+from uavmec.train import PathWorld, parse_ints
+
+PRIOR = ScoringNet.zeros()
+
+
+class Loop:
+    """A closed polyline, walked by arc length."""
+
+    def __init__(self, corners: NDArray[np.float64]) -> None:
+        self.corners = corners
+        self.cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))])
+
+    def at(self, s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The point at arc length s (mod the length) and the unit tangent there."""
+        s %= self.cum[-1]
+        i = min(int(np.searchsorted(self.cum, s, side="right")) - 1, len(self.corners) - 2)
+        d = self.corners[i + 1] - self.corners[i]
+        return self.corners[i] + (s - self.cum[i]) / (self.cum[i + 1] - self.cum[i]) * d, d / np.linalg.norm(d)
+
+
+def racetracks(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float) -> list[Loop]:
+    w, h = scn.area.width_m, scn.area.height_m
+    ys = [lane_inset + i * (h - 2 * lane_inset) / (lanes - 1) for i in range(lanes)]
+    x0, x1 = turn_inset, w - turn_inset
+    pairs = zip(ys[::2], ys[1::2], strict=True)
+    return [Loop(np.array([(x0, ya), (x1, ya), (x1, yb), (x0, yb), (x0, ya)])) for ya, yb in pairs]
+
+
+def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> NDArray[np.float64]:
+    """Urgency per slot of the prior (args None) or of the patrol."""
+    world = PathWorld(scn)
+    k = scn.fleet.count
+    if args is None:
+        while len(world.urgency) < slots:
+            world.fly(world.scored(PRIOR).actions)
+        return np.array(world.urgency[:slots])
+    loops = racetracks(scn, args.lanes, args.lane_inset, args.turn_inset)
+    per = np.full(len(loops), k // len(loops))
+    per[: k % len(loops)] += 1
+    posts = [(loop, j * loop.cum[-1] / m) for loop, m in zip(loops, per, strict=True) for j in range(m)]
+    start = np.array([loop.at(offset)[0] for loop, offset in posts])
+    _, post_of = linear_sum_assignment(np.linalg.norm(world.state.uav_xy[:, None] - start[None], axis=2))
+    moves = action_vectors(scn.fleet.step_m)
+    t = 0
+    while len(world.urgency) < slots:
+        t += 1
+        scores = world.scored(PRIOR).scores
+        actions = np.zeros(k, dtype=np.int64)
+        for u in range(k):
+            loop, offset = posts[post_of[u]]
+            goal, tangent = loop.at(offset + t * args.phase_step)
+            rel = world.state.uav_xy[u] + moves - goal
+            along, across = rel @ tangent, rel @ np.array([-tangent[1], tangent[0]])
+            ok = (np.abs(along) <= args.tolerance) & (np.abs(across) <= args.lateral)
+            actions[u] = (int(np.argmax(np.where(ok, scores[u], -np.inf))) if ok.any()
+                          else int(np.argmin(np.linalg.norm(rel, axis=1))))
+        world.fly(actions)
+    return np.array(world.urgency[:slots])
+
+
+def deciles(u: NDArray[np.float64]) -> str:
+    return " ".join(f"{x:.0f}" for x in u[: u.size - u.size % 10].reshape(10, -1).mean(axis=1))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--uavs", type=int, default=9)
+    ap.add_argument("--seeds", default="200-202", help="first-last or a list (default: the lab's dev seeds)")
+    ap.add_argument("--slots", type=int, default=10000)
+    ap.add_argument("--lanes", type=int, default=4, help="an even number: the lanes pair into racetracks")
+    ap.add_argument("--lane-inset", type=float, default=40.0)
+    ap.add_argument("--turn-inset", type=float, default=15.0)
+    ap.add_argument("--phase-step", type=float, default=7.0, help="m per path step (at most the UAVs' step_m)")
+    ap.add_argument("--lateral", type=float, default=30.0)
+    ap.add_argument("--tolerance", type=float, default=4.0)
+    args = ap.parse_args()
+    if args.lanes < 2 or args.lanes % 2:
+        ap.error(f"--lanes {args.lanes}: give an even number of at least 2 (lanes pair into racetracks)")
+    for seed in parse_ints(args.seeds, "--seeds"):
+        scn = Scenario().with_(fleet={"count": args.uavs}, seed=seed)
+        for name, how in (("prior", None), ("patrol", args)):
+            t0 = time.process_time()
+            u = fly(scn, args.slots, how)
+            print(f"K={args.uavs} seed {seed} {name:6s}: mean urgency {u.mean():7.2f}  deciles {deciles(u)}"
+                  f"  ({time.process_time() - t0:.0f} CPU-s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
