@@ -231,26 +231,32 @@ class FakeArduCopter:
     def run(self) -> None:
         conn, _ = self.srv.accept()
         conn.settimeout(0.02)
-        t_next = 0.0
         with conn:
-            while not self.stop.is_set():
-                now = time.monotonic()
-                if now >= t_next:
-                    t_next = now + 0.05
-                    if self.climb_to is not None:
-                        self.pos[2] = max(self.pos[2] - 0.5, -self.climb_to)
-                    self.send(conn, hb(armed=self.armed, mode=self.mode))
-                    self.send(conn, pm.local_position_ned(0, *self.pos))
-                try:
-                    data = conn.recv(4096)
-                except TimeoutError:
-                    continue
-                if not data:
-                    return
-                for m in self.stream.feed(data).messages:
-                    self.answer(conn, m)
-                if self.drop_after_setpoints is not None and len(self.setpoints) >= self.drop_after_setpoints:
-                    return
+            try:
+                self.serve(conn)
+            except (ConnectionResetError, BrokenPipeError):
+                return  # the supervisor hung up hard: a vehicle link going away, not a failure of the fake
+
+    def serve(self, conn: socket.socket) -> None:
+        t_next = 0.0
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now >= t_next:
+                t_next = now + 0.05
+                if self.climb_to is not None:
+                    self.pos[2] = max(self.pos[2] - 0.5, -self.climb_to)
+                self.send(conn, hb(armed=self.armed, mode=self.mode))
+                self.send(conn, pm.local_position_ned(0, *self.pos))
+            try:
+                data = conn.recv(4096)
+            except TimeoutError:
+                continue
+            if not data:
+                return
+            for m in self.stream.feed(data).messages:
+                self.answer(conn, m)
+            if self.drop_after_setpoints is not None and len(self.setpoints) >= self.drop_after_setpoints:
+                return
 
     def answer(self, conn: socket.socket, m: pm.MAVLinkMessage) -> None:
         t = pm.msg_type(m)
