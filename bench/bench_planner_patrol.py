@@ -6,7 +6,8 @@ among the racetracks and spread evenly along each; every one's progress along it
 moving `--phase-step` m per path step, so their spacing never collapses. Across the lane a UAV may stray up
 to `--lateral` m, choosing among the moves that keep it within `--tolerance` m of its phase the one the
 prior scores best (0: it flies the lane itself). Path layer, no exploration. It flies the prior over the
-same seeds and prints both runs' mean urgency and deciles. No assertions.
+same seeds and prints both runs' mean urgency and deciles (`--bands M`: also each y band's covered share, over
+the last two thirds of the run). No assertions.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_planner_patrol.py [--uavs 9] [--seeds 200-202] [--slots 10000]
 """
@@ -51,14 +52,37 @@ def racetracks(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float) 
     return [Loop(np.array([(x0, ya), (x1, ya), (x1, yb), (x0, yb), (x0, ya)])) for ya, yb in pairs]
 
 
-def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> NDArray[np.float64]:
-    """Urgency per slot of the prior (args None) or of the patrol."""
+class Duty:
+    """Each sensor's share of slots under some UAV's disc, counted over the last two thirds of a run."""
+
+    def __init__(self, world: PathWorld, slots: int) -> None:
+        self.world, self.start = world, slots // 3
+        self.covered = np.zeros(world.static.field.x_m.size)
+        self.slots = 0
+
+    def count(self) -> None:
+        if len(self.world.urgency) > self.start:
+            n = self.world.scn.fleet.slots_per_step
+            self.covered[np.unique(self.world.state.coverage.sensor)] += n
+            self.slots += n
+
+    def by_band(self, band_m: float) -> str:
+        f = self.world.static.field
+        band = (f.y_m // band_m).astype(int)
+        share = self.covered / max(self.slots, 1)
+        return " ".join(f"{share[band == b].mean():.2f}" for b in range(int(band.max()) + 1))
+
+
+def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDArray[np.float64], Duty]:
+    """Urgency per slot of the prior (args None) or of the patrol, and its sensors' covered shares."""
     world = PathWorld(scn)
+    duty = Duty(world, slots)
     k = scn.fleet.count
     if args is None:
         while len(world.urgency) < slots:
             world.fly(world.scored(PRIOR).actions)
-        return np.array(world.urgency[:slots])
+            duty.count()
+        return np.array(world.urgency[:slots]), duty
     loops = racetracks(scn, args.lanes, args.lane_inset, args.turn_inset)
     per = np.full(len(loops), k // len(loops))
     per[: k % len(loops)] += 1
@@ -80,7 +104,8 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> NDArray[n
             actions[u] = (int(np.argmax(np.where(ok, scores[u], -np.inf))) if ok.any()
                           else int(np.argmin(np.linalg.norm(rel, axis=1))))
         world.fly(actions)
-    return np.array(world.urgency[:slots])
+        duty.count()
+    return np.array(world.urgency[:slots]), duty
 
 
 def deciles(u: NDArray[np.float64]) -> str:
@@ -98,6 +123,8 @@ def main() -> None:
     ap.add_argument("--phase-step", type=float, default=7.0, help="m per path step (at most the UAVs' step_m)")
     ap.add_argument("--lateral", type=float, default=30.0)
     ap.add_argument("--tolerance", type=float, default=4.0)
+    ap.add_argument("--bands", type=float, default=0.0, metavar="M",
+                    help="also print the covered share of the sensors in each band of y, M m deep (0: no)")
     args = ap.parse_args()
     if args.lanes < 2 or args.lanes % 2:
         ap.error(f"--lanes {args.lanes}: give an even number of at least 2 (lanes pair into racetracks)")
@@ -105,9 +132,11 @@ def main() -> None:
         scn = Scenario().with_(fleet={"count": args.uavs}, seed=seed)
         for name, how in (("prior", None), ("patrol", args)):
             t0 = time.process_time()
-            u = fly(scn, args.slots, how)
+            u, duty = fly(scn, args.slots, how)
             print(f"K={args.uavs} seed {seed} {name:6s}: mean urgency {u.mean():7.2f}  deciles {deciles(u)}"
                   f"  ({time.process_time() - t0:.0f} CPU-s)", flush=True)
+            if args.bands > 0:
+                print(f"  covered share by {args.bands:g} m band of y, from y = 0: {duty.by_band(args.bands)}")
 
 
 if __name__ == "__main__":
