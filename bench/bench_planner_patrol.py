@@ -1,7 +1,8 @@
 """Does a fleet-wide patrol beat the learned planner's prior? (issue 12; docs/planner-notes.md)
 
 The patrol: `--lanes` horizontal lanes, evenly spaced from `--lane-inset` m off the top to as far off the
-bottom, joined in pairs into racetracks that turn `--turn-inset` m from the sides. The UAVs are shared out
+bottom, joined in pairs into racetracks that turn `--turn-inset` m from the sides (`--layout serpentine`: one
+loop through them all). The UAVs are shared out
 among the racetracks and spread evenly along each; every one's progress along its loop is locked to a phase
 moving `--phase-step` m per path step, so their spacing never collapses. Across the lane a UAV may stray up
 to `--lateral` m, choosing among the moves that keep it within `--tolerance` m of its phase the one the
@@ -10,6 +11,7 @@ same seeds and prints both runs' mean urgency and deciles (`--bands M`: also eac
 the last two thirds of the run). No assertions.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_planner_patrol.py [--uavs 9] [--seeds 200-202] [--slots 10000]
+     [--layout racetracks|serpentine] [--lateral 30] [--bands 20]
 """
 
 from __future__ import annotations
@@ -44,10 +46,15 @@ class Loop:
         return self.corners[i] + (s - self.cum[i]) / (self.cum[i + 1] - self.cum[i]) * d, d / np.linalg.norm(d)
 
 
-def racetracks(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float) -> list[Loop]:
+def patrol_loops(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float, layout: str) -> list[Loop]:
+    """racetracks: lanes joined in pairs, one loop each; serpentine: one loop through every lane in turn,
+    back along the side it ends on, so that every lane is passed equally often."""
     w, h = scn.area.width_m, scn.area.height_m
     ys = [lane_inset + i * (h - 2 * lane_inset) / (lanes - 1) for i in range(lanes)]
     x0, x1 = turn_inset, w - turn_inset
+    if layout == "serpentine":
+        snake = [pt for i, y in enumerate(ys) for pt in (((x0, y), (x1, y)) if i % 2 == 0 else ((x1, y), (x0, y)))]
+        return [Loop(np.array([*snake, snake[0]]))]
     pairs = zip(ys[::2], ys[1::2], strict=True)
     return [Loop(np.array([(x0, ya), (x1, ya), (x1, yb), (x0, yb), (x0, ya)])) for ya, yb in pairs]
 
@@ -83,7 +90,7 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDA
             world.fly(world.scored(PRIOR).actions)
             duty.count()
         return np.array(world.urgency[:slots]), duty
-    loops = racetracks(scn, args.lanes, args.lane_inset, args.turn_inset)
+    loops = patrol_loops(scn, args.lanes, args.lane_inset, args.turn_inset, args.layout)
     per = np.full(len(loops), k // len(loops))
     per[: k % len(loops)] += 1
     posts = [(loop, j * loop.cum[-1] / m) for loop, m in zip(loops, per, strict=True) for j in range(m)]
@@ -121,6 +128,7 @@ def main() -> None:
     ap.add_argument("--lane-inset", type=float, default=40.0)
     ap.add_argument("--turn-inset", type=float, default=15.0)
     ap.add_argument("--phase-step", type=float, default=7.0, help="m per path step (at most the UAVs' step_m)")
+    ap.add_argument("--layout", choices=("racetracks", "serpentine"), default="racetracks")
     ap.add_argument("--lateral", type=float, default=30.0)
     ap.add_argument("--tolerance", type=float, default=4.0)
     ap.add_argument("--bands", type=float, default=0.0, metavar="M",
