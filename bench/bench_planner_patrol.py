@@ -2,13 +2,12 @@
 
 The patrol: `--lanes` horizontal lanes, evenly spaced from `--lane-inset` m off the top to as far off the
 bottom, joined in pairs into racetracks that turn `--turn-inset` m from the sides (`--layout serpentine`: one
-loop through them all). The UAVs are shared out
-among the racetracks and spread evenly along each; every one's progress along its loop is locked to a phase
-moving `--phase-step` m per path step, so their spacing never collapses. Across the lane a UAV may stray up
-to `--lateral` m, choosing among the moves that keep it within `--tolerance` m of its phase the one the
-prior scores best (0: it flies the lane itself). Path layer, no exploration. It flies the prior over the
-same seeds and prints both runs' mean urgency and deciles (`--bands M`: also each y band's covered share, over
-the last two thirds of the run). No assertions.
+loop through them all). The UAVs are shared out among the racetracks and spread evenly along each; every one's
+progress along its loop is locked to a phase moving `--phase-step` m per path step, so their spacing never
+collapses. Across the lane a UAV may stray up to `--lateral` m, choosing among the moves that keep it within
+`--tolerance` m of its phase the one the prior scores best (0: it flies the lane itself). Path layer, no
+exploration. It flies the prior over the same seeds and prints both runs' mean urgency and deciles (`--bands
+M`: also each y band's covered share, over the last two thirds of the run). No assertions.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_planner_patrol.py [--uavs 9] [--seeds 200-202] [--slots 10000]
      [--layout racetracks|serpentine] [--lateral 30] [--bands 20]
