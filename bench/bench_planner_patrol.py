@@ -123,7 +123,8 @@ def main() -> None:
     ap.add_argument("--uavs", type=int, default=9)
     ap.add_argument("--seeds", default="200-202", help="first-last or a list (default: the lab's dev seeds)")
     ap.add_argument("--slots", type=int, default=10000)
-    ap.add_argument("--lanes", type=int, default=4, help="an even number: the lanes pair into racetracks")
+    ap.add_argument("--lanes", type=int, default=4,
+                    help="an even number: the lanes pair into racetracks, and a serpentine ends where it began")
     ap.add_argument("--lane-inset", type=float, default=40.0)
     ap.add_argument("--turn-inset", type=float, default=15.0)
     ap.add_argument("--phase-step", type=float, default=7.0, help="m per path step (at most the UAVs' step_m)")
@@ -134,7 +135,8 @@ def main() -> None:
                     help="also print the covered share of the sensors in each band of y, M m deep (0: no)")
     args = ap.parse_args()
     if args.lanes < 2 or args.lanes % 2:
-        ap.error(f"--lanes {args.lanes}: give an even number of at least 2 (lanes pair into racetracks)")
+        ap.error(f"--lanes {args.lanes}: give an even number of at least 2 (lanes pair into racetracks, and a "
+                 "serpentine must end on the side it began)")
     for seed in parse_ints(args.seeds, "--seeds"):
         scn = Scenario().with_(fleet={"count": args.uavs}, seed=seed)
         for name, how in (("prior", None), ("patrol", args)):
