@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from core.config import Scenario
 from uavmec.engine import RunOptions, run
@@ -79,19 +80,23 @@ def one_run(base: Scenario, policy: str, k: int, seed: int, slots: int, path_onl
         t0 = time.perf_counter()
         u = fly(base, k, seed, slots, policy, net)
         wall = time.perf_counter() - t0
-        return {"policy": policy, "uavs": k, "seed": seed, "slots": slots, "mean_urgency": float(u.mean()),
-                "std_urgency": float(u.std()), "mean_queue_bits": float("nan"), "mean_power_w": float("nan"),
-                "deciles": [float(d.mean()) for d in np.array_split(u, 10)], "wall_s": wall,
-                "slots_per_s": slots / wall, "train_steps": 0, "path_only": True}
+        return {**_figures(policy, k, seed, slots, u, wall), "mean_queue_bits": float("nan"),
+                "mean_power_w": float("nan"), "train_steps": 0, "path_only": True}
     scn = base.with_(fleet={"count": k}, seed=seed)
     opts = RunOptions(slots=slots, policy=policy, learn=policy == "dqn", progress=False)  # type: ignore[arg-type]
     r = run(scn, opts)
-    dec = np.array_split(r.log.urgency, 10)
-    return {"policy": policy, "uavs": k, "seed": seed, "slots": slots,
-            "mean_urgency": float(r.log.urgency.mean()), "std_urgency": float(r.log.urgency.std()),
+    return {**_figures(policy, k, seed, slots, r.log.urgency, r.wall_s),
             "mean_queue_bits": float(r.log.queue_bits.mean()), "mean_power_w": float(r.log.weighted_power_w.mean()),
-            "deciles": [float(d.mean()) for d in dec], "wall_s": r.wall_s, "slots_per_s": slots / r.wall_s,
             "train_steps": r.train_steps}
+
+
+def _figures(policy: str, k: int, seed: int, slots: int, urgency: NDArray[np.float64], wall_s: float
+             ) -> dict[str, Any]:
+    """A run's urgency figures (both kinds of run)."""
+    u = np.asarray(urgency, dtype=np.float64)
+    return {"policy": policy, "uavs": k, "seed": seed, "slots": slots, "mean_urgency": float(u.mean()),
+            "std_urgency": float(u.std()), "deciles": [float(d.mean()) for d in np.array_split(u, 10)],
+            "wall_s": wall_s, "slots_per_s": slots / wall_s}
 
 
 def collect(base: Scenario, results: Path, policies: tuple[str, ...], uavs: tuple[int, ...], seeds: tuple[int, ...],
