@@ -15,7 +15,8 @@
 #                              whose agents do not match, naming the odd one out)
 #   UAVMEC_SLOTS  [1000]       slots to run
 #   UAVMEC_SEED   [0]          root seed
-#   UAVMEC_POLICY [dqn]        dqn | random | greedy | hover
+#   UAVMEC_POLICY [learned]    learned (the shipped model; `--learn` in UAVMEC_TWIN_ARGS learns online) |
+#                              coordinated | dqn (learns online) | greedy | random | hover
 #   UAVMEC_ALLOC  [lyapunov]   lyapunov | even | edge | offload | maxload
 #   UAVMEC_LOG    [INFO]       log level of every service
 #   UAVMEC_ROUTER_PORT [7447]  host port the router is published on (a host-side observer, e.g.

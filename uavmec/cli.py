@@ -32,8 +32,8 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--slots", type=int, default=10_000, help="system slots to run (default 10000)")
     p.add_argument("--sight", type=int, choices=(2, 3), help="observation cell side: 2 (M=168) or 3 (M=252)")
     p.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY,
-                   help=f"path planner (default {DEFAULT_POLICY}: the shipped learned planner, learning online unless "
-                        "--eval; dqn: the paper's)")
+                   help=f"path planner (default {DEFAULT_POLICY}: the shipped learned planner, flown as shipped "
+                        "unless --learn; dqn: the paper's, learning online unless --eval)")
     p.add_argument("--alloc", choices=ALLOCATOR_NAMES, default="lyapunov")
     p.add_argument("--V", type=float, help="Lyapunov penalty weight V, bits^2/W (default 6e9)")
     p.add_argument("--gamma", type=float, help="DQN discount g_disc (default 0.8)")
@@ -44,10 +44,27 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
                         "model file (default: the shipped one)")
     p.add_argument("--save-model", type=Path,
                    help="write the DQN checkpoint (learned: the planner model) here at the end")
-    p.add_argument("--eval", action="store_true", help="act greedily, no learning (dqn: needs --load-model)")
+    p.add_argument("--eval", action="store_true",
+                   help="act greedily, no learning (dqn: needs --load-model; learned: the default)")
+    p.add_argument("--learn", action="store_true",
+                   help="learned: keep training the shared planner online from the fleet's experience (in `up` "
+                        "the cloud's learner), exploring 2 %% of the time; over 10000 slots that flew 6 %% worse at "
+                        "K = 9 than the shipped model (docs/planner.md). dqn learns online anyway")
     p.add_argument("--no-alpha-balance", action="store_true", help="alpha = 1/sqrt(t) (the paper's ablation)")
     p.add_argument("--no-pictures", action="store_true", help="skip the PNG pictures")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def settle_learning(args: argparse.Namespace) -> None:
+    """--eval and --learn of `sim`, `up` and `twin` as one switch (args.eval): dqn learns online unless --eval
+    (the paper's protocol); the learned planner flies the shipped model unless --learn (its online learning
+    has not yet beaten the model it starts from, docs/planner.md)."""
+    if not hasattr(args, "learn"):
+        return
+    if args.learn and args.eval:
+        raise ValueError("--learn and --eval contradict each other: give one")
+    if args.policy == "learned" and not args.learn:
+        args.eval = True
 
 
 def add_profile_arg(p: argparse.ArgumentParser) -> None:
@@ -540,6 +557,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     follow_parent()  # a child of `uavmec up` ends with it
     args = build_parser().parse_args(argv)
     try:
+        settle_learning(args)
         code: int = _profiled(args) if os.environ.get("UAVMEC_PROFILE") else args.func(args)
     except (ConfigError, ValueError, FileNotFoundError, ServiceError, RuntimeError, TimeoutError) as err:
         print(f"uavmec: error: {err}", file=sys.stderr)

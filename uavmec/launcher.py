@@ -119,8 +119,7 @@ def service_commands(opts: UpOptions, scn_path: Path, k: int, endpoint_args: lis
     r = opts.run
     twin = ["twin", *run_id, "--config", str(scn_path), "--slots", str(r.slots), "--policy", r.policy,
             "--alloc", r.alloc, *mode, *endpoint_args[0]]
-    if not r.learn:
-        twin.append("--eval")
+    twin.append("--learn" if r.learn else "--eval")
     cloud = ["cloud", *run_id, *mode, *endpoint_args[1], "--checkpoint", str(opts.out / "cloud.ckpt"),
              "--checkpoint-every", str(opts.checkpoint_every), "--weights-every", str(opts.weights_every)]
     if r.load_model is not None:  # the learned planner's model: the twin names it in RunMeta for the others

@@ -113,8 +113,9 @@ def test_cloud_crash_lockstep_learned(tmp_path: Path) -> None:
     cloud goes on from the checkpoint's gradient steps and replay, not from the shipped model."""
     # K = 5: n-step 20, then 128 samples after 26 more steps: gradient steps from step 46 (slot 230) on
     slots, cloud_at = 1000, 330
-    code, err, out = up_killing(tmp_path, "lockcov", ["--uavs", "5", "--policy", "learned", "--checkpoint-every", "4",
-                                                      "--slots", str(slots), "--answer-timeout", "60"],
+    code, err, out = up_killing(tmp_path, "lockcov", ["--uavs", "5", "--policy", "learned", "--learn",
+                                                      "--checkpoint-every", "4", "--slots", str(slots),
+                                                      "--answer-timeout", "60"],
                                 [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcov")
     s = _summary(code, err, out)
     assert "cloud exited with code -9: restarting it (1)" in err and s["service_restarts"]["cloud"] == 1, err[-2000:]

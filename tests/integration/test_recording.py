@@ -68,7 +68,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Live:
     out = tmp_path_factory.mktemp("live")
     scn = Scenario().with_(fleet={"count": K}, seed=7)
     path = out / "run.mcap"
-    # the default planner (learned, learning online): its PlannerView and PlannerExperience are recorded too
+    # the learned planner learning online (RunOptions learns unless told): its PlannerView and
+    # PlannerExperience are recorded too
     summary = up(scn, UpOptions(run=RunOptions(slots=SLOTS, policy="learned", progress=False), out=out, record=path,
                                 timeout_s=300))
     return Live(out, path, summary, scn)

@@ -1,9 +1,9 @@
 """The coverage planners in the distributed runtime: lock-step `uavmec up` equals `uavmec sim` slot for slot.
 
-- `--policy learned` learning online: the agents act with the shipped model's numpy copy, send their
+- `--policy learned --learn`, learning online: the agents act with the shipped model's numpy copy, send their
   transitions to the cloud (PlannerExperience), which trains the coverage learner (replay, target network)
   and broadcasts versioned weights; the run is long enough for gradient steps (train_steps > 0, equal).
-- `--policy learned --eval`: the shipped model, greedily.
+- `--policy learned` (the default: the shipped model, greedily, as `--eval` says too).
 - `--policy coordinated`: every agent runs the same sequential conflict resolution over every UAV's square.
 - A bad model file stops `up` with one line naming it before any process starts.
 """
@@ -52,7 +52,7 @@ def _sim_and_up(tmp_path: Path, args: list[str], *, save: bool = False) -> tuple
 
 def test_learned_learning_online_up_equals_sim(tmp_path: Path) -> None:
     # K = 5: 5 transitions per path step fill the 128-sample warm-up after 20 + 26 steps (230 slots)
-    s, u = _sim_and_up(tmp_path, _args("learned", 5, 300), save=True)
+    s, u = _sim_and_up(tmp_path, _args("learned", 5, 300, "--learn"), save=True)
     assert s["learn"] is True
     assert u["train_steps"] == s["train_steps"] > 0, (u["train_steps"], s["train_steps"])
     # the cloud trained what the engine trained: the same weights, byte for byte
@@ -60,10 +60,10 @@ def test_learned_learning_online_up_equals_sim(tmp_path: Path) -> None:
     assert up_model == sim_model
 
 
-def test_learned_eval_up_equals_sim(tmp_path: Path) -> None:
-    s, u = _sim_and_up(tmp_path, _args("learned", 3, 150, "--eval"), save=True)
+def test_learned_as_shipped_up_equals_sim(tmp_path: Path) -> None:
+    s, u = _sim_and_up(tmp_path, _args("learned", 3, 150), save=True)
     assert s["learn"] is False and u["train_steps"] == 0
-    # --save-model under --eval writes the shipped model, as sim does
+    # --save-model without learning writes the shipped model, as sim does
     sim_model, up_model = ((tmp_path / d / "m.planner").read_bytes() for d in ("sim", "up"))
     assert up_model == sim_model
 

@@ -208,13 +208,27 @@ def test_path_layer_runs_give_the_engines_urgency() -> None:
 
 
 def test_sim_summary_says_whether_the_learned_planner_learned(tmp_path: Path) -> None:
+    """The learned planner flies the shipped model unless --learn (--eval says the same); dqn learns unless --eval."""
     import json
 
-    for extra, learned in (([], True), (["--eval"], False)):
-        out = tmp_path / f"s{learned}"
-        assert main(["sim", "--uavs", "3", "--slots", "20", "--policy", "learned", "--out", str(out), "--quiet",
-                     "--no-pictures", *extra]) == 0
-        assert json.loads((out / "summary.json").read_text())["learn"] is learned
+    def ran(name: str, *extra: str) -> tuple[bool, str]:
+        out = tmp_path / name
+        assert main(["sim", "--uavs", "3", "--slots", "20", "--out", str(out), "--quiet", "--no-pictures",
+                     *extra]) == 0
+        return json.loads((out / "summary.json").read_text())["learn"], (out / "timeseries.csv").read_text()
+
+    default, learning, evaluated = ran("d"), ran("l", "--learn"), ran("e", "--eval")
+    assert (default[0], learning[0], evaluated[0]) == (False, True, False)
+    assert default[1] == evaluated[1]
+    assert ran("dqn", "--policy", "dqn")[0] is True
+
+
+def test_learn_and_eval_together_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for cmd in ("sim", "up"):
+        code = main([cmd, "--uavs", "3", "--slots", "10", "--learn", "--eval", "--out", str(tmp_path / cmd)])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and err == "uavmec: error: --learn and --eval contradict each other: give one", err
+        assert not (tmp_path / cmd).exists()
 
 
 def test_bad_planner_model_is_one_line_in_sim(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
