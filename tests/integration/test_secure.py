@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -44,6 +45,15 @@ def test_only_the_owner_may_publish(tmp_path: Path) -> None:
         agent1 = _client(locator, prof.client_extra("agent-1"))
         cloud = _client(locator, prof.client_extra("cloud"))
         twin = _client(locator, prof.client_extra("twin"))
+        # A just-opened client's puts are not always routed at once: once, at load 5, all three of agent-1's
+        # allowed puts below were lost, which would also pass its forbidden ones for the wrong reason. So each
+        # session first repeats a probe on a key it may publish until the observer hears it.
+        for s, key in ((agent1, "uav/1/telemetry"), (cloud, "cloud/policy"), (twin, "twin/slot")):
+            until = time.monotonic() + 10.0
+            while not any(k == f"uavmec/r/{key}" and v == b"probe" for k, v in got):
+                assert time.monotonic() < until, f"the observer never heard {key}'s probe"
+                s.put(f"uavmec/r/{key}", b"probe")
+                time.sleep(0.05)
         # forbidden: another UAV's keys, the cloud's keys, the twin's per-UAV keys
         for key in ("uav/0/action", "uav/0/telemetry", "uav/0/planner-experience", Topic.ALLOC, Topic.WEIGHTS,
                     "uav/1/collect", Topic.WORLD_SLOT, Topic.PLANNER_VIEW, "health/cloud"):
@@ -86,7 +96,8 @@ def test_only_the_owner_may_publish(tmp_path: Path) -> None:
 
 def test_secure_run_agrees_with_sim(tmp_path: Path) -> None:
     # the learned planner learning online: its PlannerView and PlannerExperience topics are admitted too
-    args = ["--uavs", "2", "--slots", "40", "--seed", "3", "--policy", "learned", "--no-pictures", "--quiet"]
+    args = ["--uavs", "2", "--slots", "40", "--seed", "3", "--policy", "learned", "--learn", "--no-pictures",
+            "--quiet"]
     from uavmec.cli import main
 
     assert main(["sim", *args, "--out", str(tmp_path / "sim")]) == 0
