@@ -60,9 +60,12 @@ def service_pid(run_id: str, service: str, uav: int | None = None) -> int | None
 
 
 def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tuple[int, str, int | None]],
-               timeout_s: float = 200, slow_twin_until: str | None = None) -> tuple[int, str, Path]:
+               timeout_s: float = 200, slow_twin_until: str | None = None,
+               killed_at: list[int] | None = None) -> tuple[int, str, Path]:
     """`uavmec up` through a router on loopback; for each (slot, service, uav) of `kills`, once the
-    twin's clock passes that slot, SIGKILL the service (an agent: uav's), as a crash would. With
+    twin's clock passes that slot, SIGKILL the service (an agent: uav's), as a crash would; `killed_at`
+    gets the twin's newest slot heard just after each signal (a fast lock-step run goes on for a path step
+    or two between the slot that triggers a kill and the kill). With
     `slow_twin_until` "service: text", the twin then runs a quarter of the time (SIGSTOP/SIGCONT) until
     that service's log holds that text: a lock-step run without a cloud runs faster than a restarted
     cloud imports torch on a loaded machine, and the race is not what the test is about. Returns up's
@@ -94,6 +97,8 @@ def up_killing(tmp_path: Path, run_id: str, up_args: list[str], kills: list[tupl
                 pid = service_pid(run_id, service, uav)
                 assert pid is not None, f"no {service} process of run {run_id}"
                 os.kill(pid, signal.SIGKILL)
+                if killed_at is not None:
+                    killed_at.append(max(seen))
             if slow_twin_until is not None:
                 _slow_twin(run_id, out / "logs", slow_twin_until, up, deadline)
             _, err = up.communicate(timeout=timeout_s)

@@ -33,7 +33,13 @@ def _summary(code: int, err: str, out: Path) -> dict[str, Any]:
     return s
 
 
-def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, killed_step: int) -> None:
+def _checkpoint_bound(cloud_at: int, killed_at: list[int]) -> tuple[int, int]:
+    """The path steps of the kill's trigger and of the last slot heard once it was sent, plus the step the
+    twin may have begun unheard: the last checkpoint lies at most 8 steps before the first, after neither."""
+    return cloud_at // SPS, killed_at[-1] // SPS + 1
+
+
+def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, bound: tuple[int, int]) -> None:
     assert "cloud exited with code -9: restarting it (1)" in err, err[-2000:]
     assert s["service_restarts"]["cloud"] == 1, s
     cloud = (out / "logs" / "cloud.log").read_text()
@@ -43,7 +49,8 @@ def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, ki
     step, grad, samples = map(int, found.groups())
     # the last checkpoint before the kill (every 4 steps), with the learning done by then: 2 samples a
     # step, less the steps an agent was down and (real time) the step whose learning runs behind
-    assert killed_step - 8 <= step <= killed_step and step % 4 == 0, (step, killed_step)
+    killed_step, heard_step = bound
+    assert killed_step - 8 <= step <= heard_step and step % 4 == 0, (step, bound)
     assert grad > 0 and samples >= 2 * step - 8, (grad, samples)
     assert s["cloud_resumed_grad_steps"] == grad and s["cloud_resumed_at_step"] > killed_step, s
     assert s["train_steps"] > grad, s  # the resumed learner went on learning
@@ -60,8 +67,9 @@ def test_agent_and_cloud_crash_realtime(tmp_path: Path) -> None:
     # (At speed 8 a slot is 62 ms, shorter than a gradient step on a loaded machine: the cloud's answers
     # came too late for every slot, and the agents served them all by the safe rule.)
     slots, agent_at, cloud_at = 400, 40, 140
+    killed_at: list[int] = []
     code, err, out = up_killing(tmp_path, "crash", [*ARGS, "--slots", str(slots), "--realtime", "--speed", "4"],
-                                [(agent_at, "agent", 1), (cloud_at, "cloud", None)])
+                                [(agent_at, "agent", 1), (cloud_at, "cloud", None)], killed_at=killed_at)
     s = _summary(code, err, out)
     # the agent
     assert s["agent_rejoins"] == 1 and s["service_restarts"]["agent-1"] == 1, s
@@ -72,7 +80,7 @@ def test_agent_and_cloud_crash_realtime(tmp_path: Path) -> None:
     log = RunLog.load_npz(out / "runlog.npz")
     assert log.slots == slots and (log.collected_bits[agent_at + 20:cloud_at, 1] > 0).any()  # it collects again
     # the cloud
-    _check_cloud_resumed(s, err, out, "crash", cloud_at // SPS)
+    _check_cloud_resumed(s, err, out, "crash", _checkpoint_bound(cloud_at, killed_at))
 
 
 def test_cloud_crash_lockstep(tmp_path: Path) -> None:
@@ -81,10 +89,12 @@ def test_cloud_crash_lockstep(tmp_path: Path) -> None:
     # Without a cloud the run goes on fast (~170 slots/s): the twin is slowed until the restarted cloud
     # resumes, which took 18 s at load 11 (torch imports), longer than the rest of the run.
     slots, cloud_at = 1400, 125
+    killed_at: list[int] = []
     code, err, out = up_killing(tmp_path, "lockcrash", [*ARGS, "--slots", str(slots), "--answer-timeout", "60"],
-                                [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcrash")
+                                [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcrash",
+                                killed_at=killed_at)
     s = _summary(code, err, out)
-    _check_cloud_resumed(s, err, out, "lockcrash", cloud_at // SPS)
+    _check_cloud_resumed(s, err, out, "lockcrash", _checkpoint_bound(cloud_at, killed_at))
     for k in range(2):
         agent = (out / "logs" / f"agent-{k}.log").read_text()
         assert "no cloud: safe allocation" in agent and "the cloud serves again" in agent, agent[-2000:]
@@ -113,10 +123,12 @@ def test_cloud_crash_lockstep_learned(tmp_path: Path) -> None:
     cloud goes on from the checkpoint's gradient steps and replay, not from the shipped model."""
     # K = 5: n-step 20, then 128 samples after 26 more steps: gradient steps from step 46 (slot 230) on
     slots, cloud_at = 1000, 330
+    killed_at: list[int] = []
     code, err, out = up_killing(tmp_path, "lockcov", ["--uavs", "5", "--policy", "learned", "--learn",
                                                       "--checkpoint-every", "4", "--slots", str(slots),
                                                       "--answer-timeout", "60"],
-                                [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcov")
+                                [(cloud_at, "cloud", None)], slow_twin_until="cloud: resuming run lockcov",
+                                killed_at=killed_at)
     s = _summary(code, err, out)
     assert "cloud exited with code -9: restarting it (1)" in err and s["service_restarts"]["cloud"] == 1, err[-2000:]
     cloud = (out / "logs" / "cloud.log").read_text()
@@ -124,8 +136,8 @@ def test_cloud_crash_lockstep_learned(tmp_path: Path) -> None:
                       cloud)
     assert found is not None, cloud[-3000:]
     step, grad, samples = map(int, found.groups())
-    killed_step = cloud_at // SPS
-    assert killed_step - 8 <= step <= killed_step and step % 4 == 0, (step, killed_step)
+    killed_step, heard_step = _checkpoint_bound(cloud_at, killed_at)
+    assert killed_step - 8 <= step <= heard_step and step % 4 == 0, (step, killed_step, heard_step)
     # samples from step 20 on, 5 a step (the window lags n-step behind); one gradient step a step from 46 on
     assert samples == 5 * (step - 20) and grad == step - 46 + 1, (samples, grad, step)
     assert s["cloud_resumed_grad_steps"] == grad and s["train_steps"] > grad, s
