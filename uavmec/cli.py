@@ -58,7 +58,9 @@ def add_scenario_args(p: argparse.ArgumentParser) -> None:
 def settle_learning(args: argparse.Namespace) -> None:
     """--eval and --learn of `sim`, `up` and `twin` as one switch (args.eval): dqn learns online unless --eval
     (the paper's protocol); the learned planner flies the shipped model unless --learn (its online learning
-    has not yet beaten the model it starts from, docs/planner.md)."""
+    has not yet beaten the model it starts from, docs/planner.md). Resolved into args.eval, which
+    `options_from_args` and `cmd_twin` read, so that the paper jobs' code (options.py, under the paper's source
+    hash) stays as it is."""
     if not hasattr(args, "learn"):
         return
     if args.learn and args.eval:
