@@ -6,11 +6,14 @@ loop through them all). The UAVs are shared out among the racetracks and spread 
 progress along its loop is locked to a phase moving `--phase-step` m per path step, so their spacing never
 collapses. Across the lane a UAV may stray up to `--lateral` m, choosing among the moves that keep it within
 `--tolerance` m of its phase the one the prior scores best (0: it flies the lane itself). Path layer, no
-exploration. It flies the prior over the same seeds and prints both runs' mean urgency and deciles (`--bands
-M`: also each y band's covered share, over the last two thirds of the run). No assertions.
+exploration. Variants: `--shifts/--shift-every` move every lane up or down in turn, `--free N` lets N UAVs fly
+the prior instead, `--alternate P,Q` patrols P slots and flies the prior Q slots in turn. It flies the prior
+over the same seeds too (unless `--patrol-only`) and prints each run's mean urgency and deciles; over the last
+two thirds of the run `--bands M` adds each y band's covered share and `--revisits` how regularly sensors are
+revisited, against the fleet's sweep bound. No assertions.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_planner_patrol.py [--uavs 9] [--seeds 200-202] [--slots 10000]
-     [--layout racetracks|serpentine] [--lateral 30] [--bands 20]
+     [--layout racetracks|serpentine] [--lateral 30] [--bands 20] [--revisits]
 """
 
 from __future__ import annotations
@@ -45,11 +48,13 @@ class Loop:
         return self.corners[i] + (s - self.cum[i]) / (self.cum[i + 1] - self.cum[i]) * d, d / np.linalg.norm(d)
 
 
-def patrol_loops(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float, layout: str) -> list[Loop]:
+def patrol_loops(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float, layout: str,
+                 shift: float = 0.0) -> list[Loop]:
     """racetracks: lanes joined in pairs, one loop each; serpentine: one loop through every lane in turn,
-    back along the side it ends on, so that every lane is passed equally often."""
+    back along the side it ends on, so that every lane is passed equally often. `shift` moves every lane
+    that many m up."""
     w, h = scn.area.width_m, scn.area.height_m
-    ys = [lane_inset + i * (h - 2 * lane_inset) / (lanes - 1) for i in range(lanes)]
+    ys = [shift + lane_inset + i * (h - 2 * lane_inset) / (lanes - 1) for i in range(lanes)]
     x0, x1 = turn_inset, w - turn_inset
     if layout == "serpentine":
         snake = [pt for i, y in enumerate(ys) for pt in (((x0, y), (x1, y)) if i % 2 == 0 else ((x1, y), (x0, y)))]
@@ -59,24 +64,56 @@ def patrol_loops(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float
 
 
 class Duty:
-    """Each sensor's share of slots under some UAV's disc, counted over the last two thirds of a run."""
+    """Each sensor's share of slots under some UAV's disc, and how regularly it is revisited, counted over
+    the last two thirds of a run (sampled once per path step)."""
 
     def __init__(self, world: PathWorld, slots: int) -> None:
         self.world, self.start = world, slots // 3
-        self.covered = np.zeros(world.static.field.x_m.size)
+        n = world.static.field.x_m.size
+        self.covered = np.zeros(n)
         self.slots = 0
+        self.gap = np.zeros(n)  # slots since each sensor was last covered
+        self.gap_sq = 0.0  # summed squares of the gaps that ended in the counted part
+        self.episodes = 0  # coverage episodes begun in the counted part
 
     def count(self) -> None:
+        n = self.world.scn.fleet.slots_per_step
+        now = np.zeros(self.gap.size, dtype=bool)
+        now[self.world.state.coverage.sensor] = True
         if len(self.world.urgency) > self.start:
-            n = self.world.scn.fleet.slots_per_step
-            self.covered[np.unique(self.world.state.coverage.sensor)] += n
+            self.covered[now] += n
             self.slots += n
+            ended = now & (self.gap > 0)
+            self.gap_sq += float(np.sum(self.gap[ended] ** 2))
+            self.episodes += int(np.sum(ended))
+        self.gap = np.where(now, 0.0, self.gap + n)
+
+    def revisits(self) -> str:
+        """Visits per sensor and the uncovered part of its staleness: phi grows by 1 per uncovered slot, so
+        a gap of g slots adds g^2 / 2 to the summed staleness."""
+        sensors, slots = self.gap.size, max(self.slots, 1)
+        rms_gap = np.sqrt(self.gap_sq / max(self.episodes, 1))
+        return (f"covered share {self.covered.mean() / slots:.3f}, coverage episodes per sensor per 1000 slots "
+                f"{1000 * self.episodes / (sensors * slots):.2f}, rms gap {rms_gap:.0f} slots, "
+                f"uncovered staleness sum g^2 / (2 T L) {self.gap_sq / (2 * slots * sensors):.1f}")
 
     def by_band(self, band_m: float) -> str:
         f = self.world.static.field
         band = (f.y_m // band_m).astype(int)
         share = self.covered / max(self.slots, 1)
         return " ".join(f"{share[band == b].mean():.2f}" for b in range(int(band.max()) + 1))
+
+
+def sweep_bound(scn: Scenario) -> str:
+    """What the fleet's sweep rate allows at best: a disc moving at full speed meets new sensors at 2 r v per
+    slot, so per sensor at most K 2 r v / A episodes per slot; with every sensor revisited at that rate and
+    the mean covered share K pi r^2 / A, each gap is (1 - share) / rate slots."""
+    fleet, area = scn.fleet, scn.area
+    r, v, a = fleet.coverage_radius_m, fleet.step_m / fleet.slots_per_step, area.width_m * area.height_m
+    rate, share = fleet.count * 2 * r * v / a, min(fleet.count * np.pi * r * r / a, 1.0)
+    gap = (1 - share) / rate
+    return (f"sweep bound: covered share <= {share:.3f}, episodes per sensor per 1000 slots <= {1000 * rate:.2f}, "
+            f"so with even revisits a gap of {gap:.0f} slots and g^2 / (2 T L) = {gap * gap * rate / 2:.1f}")
 
 
 def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDArray[np.float64], Duty]:
@@ -89,21 +126,40 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDA
             world.fly(world.scored(PRIOR).actions)
             duty.count()
         return np.array(world.urgency[:slots]), duty
-    loops = patrol_loops(scn, args.lanes, args.lane_inset, args.turn_inset, args.layout)
-    per = np.full(len(loops), k // len(loops))
-    per[: k % len(loops)] += 1
-    posts = [(loop, j * loop.cum[-1] / m) for loop, m in zip(loops, per, strict=True) for j in range(m)]
-    start = np.array([loop.at(offset)[0] for loop, offset in posts])
-    _, post_of = linear_sum_assignment(np.linalg.norm(world.state.uav_xy[:, None] - start[None], axis=2))
+    layouts = [patrol_loops(scn, args.lanes, args.lane_inset, args.turn_inset, args.layout, dy) for dy in args.shifts]
+    loops = layouts[0]
+    patrollers = k - args.free
+    per = np.full(len(loops), patrollers // len(loops))
+    per[: patrollers % len(loops)] += 1
+    posts = [(i, j * loop.cum[-1] / m) for i, (loop, m) in enumerate(zip(loops, per, strict=True)) for j in range(m)]
+
+    def assign(t: int) -> dict[int, int]:
+        """The UAVs nearest the posts at phase t patrol them; the others (--free) fly the prior."""
+        at = np.array([loops[i].at(offset + t * args.phase_step)[0] for i, offset in posts])
+        rows, cols = linear_sum_assignment(np.linalg.norm(world.state.uav_xy[:, None] - at[None], axis=2))
+        return dict(zip(rows.tolist(), cols.tolist(), strict=True))
+
+    post_of = assign(0)
     moves = action_vectors(scn.fleet.step_m)
     t = 0
+    patrol_s, prior_s = args.alternate or (slots, 0)
+    was_patrolling = True
     while len(world.urgency) < slots:
         t += 1
         scores = world.scored(PRIOR).scores
         actions = np.zeros(k, dtype=np.int64)
+        slot = len(world.urgency)
+        loops = layouts[slot // args.shift_every % len(layouts)] if args.shift_every else layouts[0]
+        patrolling = slot % (patrol_s + prior_s) < patrol_s
+        if patrolling and not was_patrolling:
+            post_of = assign(t)  # back from the prior: the nearest posts at the current phase
+        was_patrolling = patrolling
         for u in range(k):
-            loop, offset = posts[post_of[u]]
-            goal, tangent = loop.at(offset + t * args.phase_step)
+            if u not in post_of or not patrolling:
+                actions[u] = int(np.argmax(scores[u]))
+                continue
+            i, offset = posts[post_of[u]]
+            goal, tangent = loops[i].at(offset + t * args.phase_step)
             rel = world.state.uav_xy[u] + moves - goal
             along, across = rel @ tangent, rel @ np.array([-tangent[1], tangent[0]])
             ok = (np.abs(along) <= args.tolerance) & (np.abs(across) <= args.lateral)
@@ -131,19 +187,32 @@ def main() -> None:
     ap.add_argument("--layout", choices=("racetracks", "serpentine"), default="racetracks")
     ap.add_argument("--lateral", type=float, default=30.0)
     ap.add_argument("--tolerance", type=float, default=4.0)
+    ap.add_argument("--shifts", type=lambda v: [float(x) for x in v.split(",")], default=[0.0], metavar="DY,...",
+                    help="lane offsets in m (up) the layout cycles through, one per --shift-every slots")
+    ap.add_argument("--shift-every", type=int, default=0, metavar="SLOTS", help="0: the first layout throughout")
+    ap.add_argument("--free", type=int, default=0, metavar="N", help="UAVs that fly the prior instead of patrolling")
+    ap.add_argument("--alternate", type=lambda v: tuple(int(x) for x in v.split(",")), default=None,
+                    metavar="P,Q", help="patrol P slots, then fly the prior Q slots, and so on")
+    ap.add_argument("--patrol-only", action="store_true", help="do not fly the prior too")
+    ap.add_argument("--revisits", action="store_true",
+                    help="also print how regularly sensors are revisited, and the fleet's sweep bound")
     ap.add_argument("--bands", type=float, default=0.0, metavar="M",
                     help="also print the covered share of the sensors in each band of y, M m deep (0: no)")
     args = ap.parse_args()
     if args.lanes < 2 or args.lanes % 2:
         ap.error(f"--lanes {args.lanes}: give an even number of at least 2 (lanes pair into racetracks, and a "
                  "serpentine must end on the side it began)")
+    if args.revisits:
+        print(sweep_bound(Scenario().with_(fleet={"count": args.uavs})))
     for seed in parse_ints(args.seeds, "--seeds"):
         scn = Scenario().with_(fleet={"count": args.uavs}, seed=seed)
-        for name, how in (("prior", None), ("patrol", args)):
+        for name, how in ((("prior", None),) * (not args.patrol_only) + (("patrol", args),)):
             t0 = time.process_time()
             u, duty = fly(scn, args.slots, how)
             print(f"K={args.uavs} seed {seed} {name:6s}: mean urgency {u.mean():7.2f}  deciles {deciles(u)}"
                   f"  ({time.process_time() - t0:.0f} CPU-s)", flush=True)
+            if args.revisits:
+                print(f"  {duty.revisits()}")
             if args.bands > 0:
                 print(f"  covered share by {args.bands:g} m band of y, from y = 0: {duty.by_band(args.bands)}")
 
