@@ -27,16 +27,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import zenoh
 
-from cloud import coverage_ckpt
-from cloud.ckpt_log import CheckpointLog, LogError
-from cloud.coverage_learner import CoverageLearner
-from cloud.learner import CheckpointError, Learner
-from cloud.learning import FrameChain, Transition, make_coverage_learner, make_learner
-from cloud.network import weights_payload
 from core.allocate import allocate_live, allocator_for
 from core.config import Scenario
 from core.coverage import MODEL_FORMAT
@@ -48,6 +43,14 @@ from protocol.messages import Allocation, Experience, PlannerExperience, PolicyR
 from runtime.bus import Bus
 from runtime.mailbox import Mailbox
 from runtime.service import ServiceError, ServiceOptions, fetch_meta, publish_health, scenario_of, with_local_model
+
+# The learners' modules import torch (about 2 s of CPU, on the first slot's path), so they are imported where a
+# learner is built: a cloud that learns nothing (the rule policies, the learned planner as shipped) never loads it.
+if TYPE_CHECKING:
+    from cloud.ckpt_log import CheckpointLog
+    from cloud.coverage_learner import CoverageLearner
+    from cloud.learner import Learner
+    from cloud.learning import FrameChain
 
 log = logging.getLogger("uavmec.cloud")
 
@@ -68,6 +71,9 @@ class CloudOptions:
     """path steps between weight broadcasts (1: the agents act on the newest weights, as `uavmec sim`;
     more: the actors lag the learner by up to that many steps, for less traffic: a K=32 real-time run
     sends a 6.7 MB blob to every agent at each broadcast)."""
+    torch_threads: int | None = None
+    """the process's torch threads, set when a learner is built (the `uavmec cloud` shell: 1; None: leave
+    torch as it is, as an in-process caller wants)."""
 
 
 class Cloud:
@@ -87,7 +93,13 @@ class Cloud:
         self.model_meta: dict[str, object] = {}
         self.coverage_ids: list[int] = []
         """the UAVs whose experiences the learned planner's n-step window holds."""
+        if (self.dqn or (meta.policy == "learned" and meta.learn)) and cloud_opts.torch_threads is not None:
+            from cloud.network import configure_torch
+
+            configure_torch(cloud_opts.torch_threads)
         if meta.policy == "learned" and meta.learn:
+            from cloud.learning import make_coverage_learner
+
             net, self.model_meta = read_run_model(meta.model, meta.model_sha256)
             self.coverage = make_coverage_learner(scn, net)
         self.experience_topic = Topic.PLANNER_EXPERIENCE if self.coverage is not None else Topic.EXPERIENCE
@@ -96,9 +108,13 @@ class Cloud:
                                   self.experience_topic: "step"}, self.n_uavs)
         self.alloc = allocator_for(scn, meta.alloc)
         self.learning = (self.dqn or self.coverage is not None) and meta.learn
-        self.learner: Learner | None = make_learner(scn, cloud_opts.load_model) if self.dqn else None
+        self.learner: Learner | None = None
+        self.frames: FrameChain | None = None
+        if self.dqn:
+            from cloud.learning import FrameChain, make_learner
+
+            self.learner, self.frames = make_learner(scn, cloud_opts.load_model), FrameChain()
         self.queue = np.zeros(self.n_uavs)
-        self.frames = FrameChain()
         self.published_version = -1
         self.published_grad_steps = -1
         self.weights_blob = b""
@@ -110,8 +126,11 @@ class Cloud:
         """WorldSlot.live of the recent slots: whose telemetry and experience a barrier can expect."""
         self.counters = {"resumed_at_step": 0, "resumed_grad_steps": 0, "checkpoints": 0,
                          "checkpoint_bytes": 0, "checkpoint_stall_us_max": 0}
-        self.ckpt_log = CheckpointLog(cloud_opts.checkpoint) if cloud_opts.checkpoint is not None and self.dqn \
-            else None
+        self.ckpt_log: CheckpointLog | None = None
+        if cloud_opts.checkpoint is not None and self.dqn:
+            from cloud.ckpt_log import CheckpointLog
+
+            self.ckpt_log = CheckpointLog(cloud_opts.checkpoint)
         """the DQN's append-only checkpoint log (the learned planner's checkpoint is one file: cloud.coverage_ckpt)."""
         self.mail.on_message = self._on_message
         self.timing = {"experience_wait_s": 0.0, "train_s": 0.0, "weights_s": 0.0, "alloc_wait_s": 0.0,
@@ -152,6 +171,8 @@ class Cloud:
             if self.coverage is not None:
                 self.weights_blob = encode_weights(step, self.coverage.scoring_net().to_bytes(), MODEL_FORMAT)
             else:
+                from cloud.network import weights_payload
+
                 assert self.learner is not None
                 self.weights_blob = encode_weights(step, weights_payload(self.learner.online), RAW_FORMAT)
             self.bus.publish_bytes(self.keys.weights, self.weights_blob)
@@ -164,7 +185,9 @@ class Cloud:
             self._train_coverage(msgs)  # type: ignore[arg-type]
             self.timing["train_s"] += time.monotonic() - ta
             return
-        assert self.learner is not None
+        from cloud.learning import Transition
+
+        assert self.learner is not None and self.frames is not None
         pairs = [m.arrays() for m in msgs]
         obs = np.stack([p[0] for p in pairs])
         nxt = np.stack([p[1] for p in pairs])
@@ -293,6 +316,9 @@ class Cloud:
         if self.writer is not None and self.writer.is_alive():
             log.warning("cloud: checkpoint of step %d skipped, the previous one is still being written", step)
             return
+        from cloud import coverage_ckpt
+        from cloud.ckpt_log import LogError
+
         extra = {"run_id": self.meta.run_id, "step": step, "losses": len(self.losses)}
         t0 = time.perf_counter()  # what the slot loop waits for: copies of the small state only
         save: Callable[[], tuple[int, int]]
@@ -340,6 +366,9 @@ class Cloud:
             log.warning("cloud: joining run %s under way without a checkpoint: learning starts over",
                         self.meta.run_id)
             return
+        from cloud import coverage_ckpt
+        from cloud.learner import CheckpointError
+
         try:
             if self.coverage is not None:
                 extra = coverage_ckpt.restore(self.coverage, path)

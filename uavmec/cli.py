@@ -175,19 +175,14 @@ def _open_bus(args: argparse.Namespace, service: str, connect_timeout_s: float |
     return opts, Bus(Keys(opts.run_id), endpoints, service)
 
 
-def _service_setup(*, torch: bool = True) -> None:
-    """Logging, one torch thread (twin and cloud; agents never import torch), clean exit on SIGTERM."""
+def _service_setup() -> None:
+    """Logging and a clean exit on SIGTERM (only a learning cloud imports torch, and sets it up itself)."""
     import logging
     import signal
 
     level = os.environ.get("UAVMEC_LOG", "INFO").upper()  # e.g. UAVMEC_LOG=debug for message traces
     logging.basicConfig(level=getattr(logging, level, logging.INFO),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    if torch:
-        from cloud.network import configure_torch
-
-        configure_torch(1)
-
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
@@ -202,7 +197,7 @@ def cmd_twin(args: argparse.Namespace) -> int:
     if args.fleet_from_autopilots and (args.mavlink or args.gcs):
         raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
                          "--gcs (the twin's simulated flight controllers)")
-    _service_setup(torch=False)  # the world is numpy: importing torch only slowed the twin's start by seconds
+    _service_setup()  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     model = (args.load_model or DEFAULT_MODEL) if args.policy == "learned" else None
     spec = RunSpec(slots=args.slots, policy=args.policy, alloc=args.alloc, learn=not args.eval, model=model)
@@ -218,10 +213,10 @@ def cmd_twin(args: argparse.Namespace) -> int:
 def cmd_cloud(args: argparse.Namespace) -> int:
     from cloud.service import CloudOptions, serve_cloud
 
-    _service_setup()
+    _service_setup()  # the cloud sets torch up when it builds a learner (CloudOptions.torch_threads)
     _at_least_one(args, "checkpoint_every", "weights_every")
     cloud = CloudOptions(load_model=args.load_model, save_model=args.save_model, checkpoint=args.checkpoint,
-                         checkpoint_every=args.checkpoint_every, weights_every=args.weights_every)
+                         checkpoint_every=args.checkpoint_every, weights_every=args.weights_every, torch_threads=1)
     opts, bus = _open_bus(args, "cloud")
     with bus:
         serve_cloud(opts, bus, cloud)
@@ -232,7 +227,7 @@ def cmd_cloud(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.service import AgentMavlinkOptions, serve_agent
 
-    _service_setup(torch=False)
+    _service_setup()
     mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key, bring_up=args.bring_up)
     opts, bus = _open_bus(args, f"agent-{args.id}")
     with bus:
@@ -327,7 +322,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from protocol.keys import Keys
     from uavmec.recorder import RecordOptions, parse_size, record
 
-    _service_setup(torch=False)
+    _service_setup()
     opts = RecordOptions(out=args.out, split_size=parse_size(args.split_size) if args.split_size else None,
                          chunk_size=parse_size(args.chunk_size), flush_interval_s=args.flush_interval,
                          weights_every=args.weights_every, foxglove=not args.no_foxglove, linger_s=args.linger)
@@ -345,7 +340,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from uavmec.replay import ReplayOptions, replay
 
-    _service_setup(torch=False)
+    _service_setup()
     opts = ReplayOptions(speed=args.speed, run_id=args.run_id, wait_for=tuple(args.wait_for),
                          join_timeout_s=args.join_timeout)
     stats = replay(args.recording, _endpoints_of(args), opts, _stop_on_signals())
