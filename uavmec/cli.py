@@ -76,11 +76,25 @@ def add_profile_arg(p: argparse.ArgumentParser) -> None:
                         "may add values but not contradict the profile's")
 
 
+def config_file(args: argparse.Namespace) -> Path | None:
+    """--config, checked: one line naming the flag when it is no readable text file."""
+    if args.config is None:
+        return None
+    path = Path(args.config)
+    if not path.is_file():
+        raise FileNotFoundError(f"--config {path}: no such file (give a scenario TOML file)")
+    try:
+        path.read_text()
+    except UnicodeDecodeError:
+        raise ConfigError(f"--config {path}", "not a text file (give a scenario TOML file)") from None
+    return path
+
+
 def base_scenario(args: argparse.Namespace) -> Scenario:
     """--profile and --config: the scenario before the command-line overrides (core.profiles)."""
     from core.profiles import profile_scenario
 
-    return profile_scenario(getattr(args, "profile", None), args.config)
+    return profile_scenario(getattr(args, "profile", None), config_file(args))
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
@@ -258,7 +272,8 @@ def cmd_planner_report(args: argparse.Namespace) -> int:
     from uavmec.planner_report import cmd_planner_report as report
 
     configure_torch(1)
-    return report(load_scenario(args.config) if args.config else Scenario(), args)
+    config = config_file(args)
+    return report(load_scenario(config) if config else Scenario(), args)
 
 
 def cmd_up(args: argparse.Namespace) -> int:

@@ -76,3 +76,20 @@ def test_bad_toml_and_missing_file(tmp_path: Path) -> None:
         load_scenario(bad)
     with pytest.raises(FileNotFoundError):
         load_scenario(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("command", ["sim", "train", "planner-report", "up"])
+def test_a_bad_config_file_is_one_line_naming_the_flag(command: str, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from uavmec.cli import main
+
+    binary = tmp_path / "scenario.toml"
+    binary.write_bytes(b"\xff\xfe\x00seed")
+    missing = tmp_path / "missing.toml"
+    for path in (missing, tmp_path, binary):
+        assert main([command, "--config", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"uavmec: error: --config {missing}: no such file (give a scenario TOML file)",
+        f"uavmec: error: --config {tmp_path}: no such file (give a scenario TOML file)",
+        f"uavmec: error: --config {binary}: not a text file (give a scenario TOML file)"]
+    assert not (tmp_path / "out").exists()
