@@ -6,8 +6,9 @@ loop through them all). The UAVs are shared out among the racetracks and spread 
 progress along its loop is locked to a phase moving `--phase-step` m per path step, so their spacing never
 collapses. Across the lane a UAV may stray up to `--lateral` m, choosing among the moves that keep it within
 `--tolerance` m of its phase the one the prior scores best (0: it flies the lane itself). Path layer, no
-exploration. Variants: `--shifts/--shift-every` move every lane up or down in turn, `--free N` lets N UAVs fly
-the prior instead, `--alternate P,Q` patrols P slots and flies the prior Q slots in turn. It flies the prior
+exploration. Variants: `--leash M` replaces the box by a soft pull back towards the phase point, `--adapt M`
+moves the lanes towards the staleness, `--shifts/--shift-every` move every lane up or down in turn, `--free N`
+lets N UAVs fly the prior instead, `--alternate P,Q` patrols P slots and flies the prior Q slots in turn. It flies the prior
 over the same seeds too (unless `--patrol-only`) and prints each run's mean urgency and deciles; over the last
 two thirds of the run `--bands M` adds each y band's covered share and `--revisits` how regularly sensors are
 revisited, against the fleet's sweep bound. No assertions.
@@ -48,13 +49,16 @@ class Loop:
         return self.corners[i] + (s - self.cum[i]) / (self.cum[i + 1] - self.cum[i]) * d, d / np.linalg.norm(d)
 
 
-def patrol_loops(scn: Scenario, lanes: int, lane_inset: float, turn_inset: float, layout: str,
-                 shift: float = 0.0) -> list[Loop]:
-    """racetracks: lanes joined in pairs, one loop each; serpentine: one loop through every lane in turn,
-    back along the side it ends on, so that every lane is passed equally often. `shift` moves every lane
-    that many m up."""
-    w, h = scn.area.width_m, scn.area.height_m
-    ys = [shift + lane_inset + i * (h - 2 * lane_inset) / (lanes - 1) for i in range(lanes)]
+def lane_ys(scn: Scenario, lanes: int, lane_inset: float, shift: float = 0.0) -> list[float]:
+    """`lanes` evenly spaced from `lane_inset` m off the bottom to as far off the top, all `shift` m up."""
+    h = scn.area.height_m
+    return [shift + lane_inset + i * (h - 2 * lane_inset) / (lanes - 1) for i in range(lanes)]
+
+
+def patrol_loops(scn: Scenario, ys: list[float], turn_inset: float, layout: str) -> list[Loop]:
+    """racetracks: the lanes at heights `ys` joined in pairs, one loop each; serpentine: one loop through every
+    lane in turn, back along the side it ends on, so that every lane is passed equally often."""
+    w = scn.area.width_m
     x0, x1 = turn_inset, w - turn_inset
     if layout == "serpentine":
         snake = [pt for i, y in enumerate(ys) for pt in (((x0, y), (x1, y)) if i % 2 == 0 else ((x1, y), (x0, y)))]
@@ -126,12 +130,15 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDA
             world.fly(world.scored(PRIOR).actions)
             duty.count()
         return np.array(world.urgency[:slots]), duty
-    layouts = [patrol_loops(scn, args.lanes, args.lane_inset, args.turn_inset, args.layout, dy) for dy in args.shifts]
+    layouts = [patrol_loops(scn, lane_ys(scn, args.lanes, args.lane_inset, dy), args.turn_inset, args.layout)
+               for dy in args.shifts]
     loops = layouts[0]
+    ys = np.array(lane_ys(scn, args.lanes, args.lane_inset))
     patrollers = k - args.free
     per = np.full(len(loops), patrollers // len(loops))
     per[: patrollers % len(loops)] += 1
     posts = [(i, j * loop.cum[-1] / m) for i, (loop, m) in enumerate(zip(loops, per, strict=True)) for j in range(m)]
+    lengths = [loop.cum[-1] for loop in loops]
 
     def assign(t: int) -> dict[int, int]:
         """The UAVs nearest the posts at phase t patrol them; the others (--free) fly the prior."""
@@ -150,6 +157,13 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDA
         actions = np.zeros(k, dtype=np.int64)
         slot = len(world.urgency)
         loops = layouts[slot // args.shift_every % len(layouts)] if args.shift_every else layouts[0]
+        if args.adapt > 0:  # every lane moves towards the staleness centroid of its band of y
+            ys = adapted_lanes(ys, world.coarse(), scn, args.adapt)
+            loops = patrol_loops(scn, ys.tolist(), args.turn_inset, args.layout)
+            # keep each post's share of its loop as the loop's length changes
+            posts = [(i, (offset + t * args.phase_step) * loops[i].cum[-1] / lengths[i] - t * args.phase_step)
+                     for i, offset in posts]
+            lengths = [loop.cum[-1] for loop in loops]
         patrolling = slot % (patrol_s + prior_s) < patrol_s
         if patrolling and not was_patrolling:
             post_of = assign(t)  # back from the prior: the nearest posts at the current phase
@@ -161,6 +175,10 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDA
             i, offset = posts[post_of[u]]
             goal, tangent = loops[i].at(offset + t * args.phase_step)
             rel = world.state.uav_xy[u] + moves - goal
+            if args.leash > 0:  # free within --leash m of the phase point, pulled back beyond
+                off = np.maximum(0.0, np.linalg.norm(rel, axis=1) - args.leash) / scn.fleet.step_m
+                actions[u] = int(np.argmax(scores[u] - off))
+                continue
             along, across = rel @ tangent, rel @ np.array([-tangent[1], tangent[0]])
             ok = (np.abs(along) <= args.tolerance) & (np.abs(across) <= args.lateral)
             actions[u] = (int(np.argmax(np.where(ok, scores[u], -np.inf))) if ok.any()
@@ -168,6 +186,23 @@ def fly(scn: Scenario, slots: int, args: argparse.Namespace | None) -> tuple[NDA
         world.fly(actions)
         duty.count()
     return np.array(world.urgency[:slots]), duty
+
+
+def adapted_lanes(ys: NDArray[np.float64], coarse_phi: NDArray[np.float64], scn: Scenario,
+                  rate: float) -> NDArray[np.float64]:
+    """Each lane moved up to `rate` m towards the staleness-weighted centroid of the heights nearer to it than to
+    any other lane (one Lloyd step on the coarse map's rows), kept 10 m inside the area."""
+    h = scn.area.height_m
+    rows = coarse_phi.sum(axis=0)  # (ny,) staleness per row of coarse cells
+    yc = (np.arange(rows.size) + 0.5) * h / rows.size
+    nearest = np.argmin(np.abs(yc[:, None] - ys[None, :]), axis=1)
+    out = ys.copy()
+    for i in range(ys.size):
+        mass = rows[nearest == i]
+        if mass.sum() > 0:
+            target = float(mass @ yc[nearest == i] / mass.sum())
+            out[i] += np.clip(target - ys[i], -rate, rate)
+    return np.clip(out, 10.0, h - 10.0)
 
 
 def deciles(u: NDArray[np.float64]) -> str:
@@ -187,6 +222,11 @@ def main() -> None:
     ap.add_argument("--layout", choices=("racetracks", "serpentine"), default="racetracks")
     ap.add_argument("--lateral", type=float, default=30.0)
     ap.add_argument("--tolerance", type=float, default=4.0)
+    ap.add_argument("--leash", type=float, default=0.0, metavar="M",
+                    help="instead of --lateral/--tolerance: the prior's best move, less 1 per step_m beyond M m of "
+                         "the phase point")
+    ap.add_argument("--adapt", type=float, default=0.0, metavar="M",
+                    help="each path step, move every lane up to M m towards the staleness centroid of its band")
     ap.add_argument("--shifts", type=lambda v: [float(x) for x in v.split(",")], default=[0.0], metavar="DY,...",
                     help="lane offsets in m (up) the layout cycles through, one per --shift-every slots")
     ap.add_argument("--shift-every", type=int, default=0, metavar="SLOTS", help="0: the first layout throughout")
