@@ -8,10 +8,10 @@ collapses. Across the lane a UAV may stray up to `--lateral` m, choosing among t
 `--tolerance` m of its phase the one the prior scores best (0: it flies the lane itself). Path layer, no
 exploration. Variants: `--leash M` replaces the box by a soft pull back towards the phase point, `--adapt M`
 moves the lanes towards the staleness, `--shifts/--shift-every` move every lane up or down in turn, `--free N`
-lets N UAVs fly the prior instead, `--alternate P,Q` patrols P slots and flies the prior Q slots in turn. It flies the prior
-over the same seeds too (unless `--patrol-only`) and prints each run's mean urgency and deciles; over the last
-two thirds of the run `--bands M` adds each y band's covered share and `--revisits` how regularly sensors are
-revisited, against the fleet's sweep bound. No assertions.
+lets N UAVs fly the prior instead, `--alternate P,Q` patrols P slots and flies the prior Q slots in turn. It
+flies the prior over the same seeds too (unless `--patrol-only`) and prints each run's mean urgency and
+deciles; over the last two thirds of the run `--bands M` adds each y band's covered share and `--revisits`
+how regularly sensors are revisited, against the fleet's sweep bound. No assertions.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_planner_patrol.py [--uavs 9] [--seeds 200-202] [--slots 10000]
      [--layout racetracks|serpentine] [--lateral 30] [--bands 20] [--revisits]
