@@ -398,7 +398,9 @@ class Cloud:
             log.warning("cloud: run %s ended before this cloud could rejoin it", self.meta.run_id)
             self.next_learn_step = -(-self.meta.slots // sps) + 1  # nothing left to learn
             return self.next_learn_step
-        step = min(s for s, _ in self.mail.box[Topic.WORLD_SLOT]) // sps + 1
+        # the newest slot heard is the one under way: slots heard while this cloud was still building its
+        # learner (torch's imports) are past, and answering them would only come too late
+        step = max(s for s, _ in self.mail.box[Topic.WORLD_SLOT]) // sps + 1
         self.mail.done_with(Topic.WORLD_SLOT, step * sps - 1)
         self.mail.done_with(Topic.TELEMETRY, step * sps - 2)
         self.mail.done_with(self.experience_topic, step - 2)

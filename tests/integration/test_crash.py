@@ -50,7 +50,14 @@ def _check_cloud_resumed(s: dict[str, Any], err: str, out: Path, run_id: str, bo
     # the last checkpoint before the kill (every 4 steps), with the learning done by then: 2 samples a
     # step, less the steps an agent was down and (real time) the step whose learning runs behind
     killed_step, heard_step = bound
-    assert killed_step - 8 <= step <= heard_step and step % 4 == 0, (step, bound)
+    before = cloud[:found.start()]
+    written = [int(n) for n in re.findall(r"checkpoint of step (\d+) \(", before)]
+    skipped = [int(n) for n in re.findall(r"checkpoint of step (\d+) skipped", before)]
+    # at least the newest one the first cloud wrote, and at most two intervals back (a write under way when
+    # the kill came, the one before it) plus any it skipped as designed while an earlier write was still busy
+    lost = 8 + 4 * sum(n > step for n in skipped)
+    assert max(written, default=0) <= step <= heard_step and step % 4 == 0, (step, bound, written[-3:])
+    assert killed_step - lost <= step, (step, bound, skipped)
     assert grad > 0 and samples >= 2 * step - 8, (grad, samples)
     assert s["cloud_resumed_grad_steps"] == grad and s["cloud_resumed_at_step"] > killed_step, s
     assert s["train_steps"] > grad, s  # the resumed learner went on learning
