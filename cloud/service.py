@@ -394,12 +394,13 @@ class Cloud:
                               self.opts.join_timeout_s):
             raise ServiceError(f"run {self.meta.run_id!r}: its clock runs but no slot came within "
                                f"{self.opts.join_timeout_s:.0f} s")
+        # everything heard so far: the newest slot is the one under way (those heard while this cloud was
+        # still building its learner, torch's imports, are past, and answering them would come too late)
+        self.mail.drain()
         if Topic.DONE in self.mail.latest:
             log.warning("cloud: run %s ended before this cloud could rejoin it", self.meta.run_id)
             self.next_learn_step = -(-self.meta.slots // sps) + 1  # nothing left to learn
             return self.next_learn_step
-        # the newest slot heard is the one under way: slots heard while this cloud was still building its
-        # learner (torch's imports) are past, and answering them would only come too late
         step = max(s for s, _ in self.mail.box[Topic.WORLD_SLOT]) // sps + 1
         self.mail.done_with(Topic.WORLD_SLOT, step * sps - 1)
         self.mail.done_with(Topic.TELEMETRY, step * sps - 2)
