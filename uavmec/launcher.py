@@ -81,12 +81,18 @@ class UpOptions:
 
 
 def seconds_since_start() -> float:
-    """Seconds since this process started (Linux: from /proc; elsewhere since this module was imported)."""
+    """Seconds since this process started (Linux: from /proc, so the interpreter's own start-up and imports
+    count), or since this module was imported: elsewhere, and where the process is older than that by 3 s or
+    more. Then it began as something else that exec'd Python: `bash -c "pip install ... && uavmec up"` runs its
+    last command in the shell's own process, whose start the install would otherwise count (and the imports
+    before this module's, about half a second, go uncounted)."""
+    imported = time.monotonic() - _IMPORTED
     try:
         ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
-        return time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
+        process = time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError, AttributeError):
-        return time.monotonic() - _IMPORTED
+        return imported
+    return process if process - imported < 3.0 else imported
 
 
 _IMPORTED = time.monotonic()
