@@ -93,11 +93,12 @@ class Cloud:
         self.model_meta: dict[str, object] = {}
         self.coverage_ids: list[int] = []
         """the UAVs whose experiences the learned planner's n-step window holds."""
-        if (self.dqn or (meta.policy == "learned" and meta.learn)) and cloud_opts.torch_threads is not None:
+        learns_coverage = meta.policy == "learned" and meta.learn
+        if (self.dqn or learns_coverage) and cloud_opts.torch_threads is not None:
             from cloud.network import configure_torch
 
             configure_torch(cloud_opts.torch_threads)
-        if meta.policy == "learned" and meta.learn:
+        if learns_coverage:
             from cloud.learning import make_coverage_learner
 
             net, self.model_meta = read_run_model(meta.model, meta.model_sha256)

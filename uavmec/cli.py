@@ -197,6 +197,7 @@ def _service_setup() -> None:
     level = os.environ.get("UAVMEC_LOG", "INFO").upper()  # e.g. UAVMEC_LOG=debug for message traces
     logging.basicConfig(level=getattr(logging, level, logging.INFO),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
     def on_term(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
