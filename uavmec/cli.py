@@ -336,8 +336,10 @@ def _stop_on_signals() -> threading.Event:
 
 def cmd_record(args: argparse.Namespace) -> int:
     from protocol.keys import Keys
+    from uavmec.preflight import require_writable
     from uavmec.recorder import RecordOptions, parse_size, record
 
+    require_writable("--out", args.out)
     _service_setup()
     opts = RecordOptions(out=args.out, split_size=parse_size(args.split_size) if args.split_size else None,
                          chunk_size=parse_size(args.chunk_size), flush_interval_s=args.flush_interval,
@@ -365,8 +367,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from uavmec.preflight import require_writable
     from uavmec.report import report
 
+    require_writable("--out", args.out / "summary.json")
     summary = report(args.recording, args.out, pictures=not args.no_pictures)
     print(f"{summary['slots']} slots of run {summary['run_id']}: mean urgency {summary['mean_urgency']:.2f}, "
           f"mean queue {summary['mean_queue_bits']:.4g} bits -> {args.out}")
@@ -375,7 +379,9 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 def cmd_schema(args: argparse.Namespace) -> int:
     from protocol.schema import export_schemas
+    from uavmec.preflight import require_writable
 
+    require_writable("DIR", args.dir / "schema.json")
     paths = export_schemas(args.dir)
     print(f"wrote {len(paths)} schemas to {args.dir}")
     return 0
@@ -572,7 +578,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         settle_learning(args)
         code: int = _profiled(args) if os.environ.get("UAVMEC_PROFILE") else args.func(args)
-    except (ConfigError, ValueError, FileNotFoundError, ServiceError, RuntimeError, TimeoutError) as err:
+    # OSError (TimeoutError among them): a full disk, a file where a folder goes, a path that vanished
+    except (ConfigError, ValueError, OSError, ServiceError, RuntimeError) as err:
         print(f"uavmec: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -181,14 +180,29 @@ DEFAULT_NOTES = Path("docs/planner-notes.md")
 
 
 def cmd_planner_report(base: Scenario, args: Any) -> int:
+    from uavmec.preflight import PreflightError, check_file, check_output_dir
     from uavmec.train import parse_ints
 
     uavs, seeds = parse_ints(args.uavs, "--uavs"), parse_ints(args.seeds, "--seeds")
-    policies = tuple(p for p in RUN_ORDER if p in args.policies.split(","))
-    if not args.notes.is_file() and args.notes != DEFAULT_NOTES:  # the default may be absent (no notes)
-        print(f"uavmec planner-report: --notes {args.notes}: no such file", file=sys.stderr)
-        return 2
+    asked = [p.strip() for p in args.policies.split(",") if p.strip()]
+    policies = tuple(p for p in RUN_ORDER if p in asked)
+    unknown = sorted(set(asked) - set(RUN_ORDER))
+    problems = [f"--policies {args.policies!r}: {'unknown ' + ', '.join(unknown) if unknown else 'names none'} "
+                f"(choose from {','.join(RUN_ORDER)})"] if unknown or not asked else []
+    if args.notes != DEFAULT_NOTES:  # the default may be absent (no notes)
+        problems += check_file("--notes", args.notes)
+    problems += check_output_dir("--out", args.out)  # before hours of runs, not after
+    wanted = [result_path(args.results, p, k, s, args.slots) for p in policies for k in uavs for s in seeds]
+    missing = [p for p in wanted if not p.exists()]
+    if args.render and wanted and len(missing) == len(wanted):  # rendering nothing would blank a report
+        problems.append(f"--results {args.results}: none of the {len(wanted)} runs asked for is there "
+                        f"(run without --render to compute them, or name the folder that holds them)")
+    if problems:
+        raise PreflightError(problems)
     if not args.render:
+        if missing:
+            print(f"planner-report: {len(missing)} of {len(wanted)} runs to compute into {args.results} "
+                  f"(each is saved as it ends; a rerun resumes)")
         collect(base, args.results, policies, uavs, seeds, args.slots, path_only=args.path_only)
     notes = args.notes.read_text() if args.notes.is_file() else ""
     render(args.results, args.out, uavs, seeds, args.slots, notes)

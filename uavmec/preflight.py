@@ -60,19 +60,34 @@ def check_key_file(path: Path | None) -> list[str]:
 
 
 def check_output_dir(what: str, path: Path | None) -> list[str]:
-    """A file to be written: its folder exists (or can be made) and is writable."""
+    """A file to be written: not a folder, and its folder exists (or can be made) and takes a file, tried with a
+    real one (permission bits say nothing to root, nor of a read-only filesystem or /proc)."""
     if path is None:
         return []
+    if path.is_dir():
+        return [f"{what} {path}: is a folder (name a file)"]
     folder = path.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
     if not folder.is_dir():
         return [f"{what} {path}: {folder} is not a folder"]
-    import os
+    import errno
+    import tempfile
 
-    if not os.access(folder, os.W_OK):
-        return [f"{what} {path}: {folder} is not writable"]
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:  # the reason only where it tells more than "not writable" (/proc answers ENOENT)
+        telling = err.errno in (errno.EROFS, errno.ENOSPC, errno.EDQUOT) and err.strerror
+        return [f"{what} {path}: {folder} is not writable" + (f" ({err.strerror})" if telling else "")]
     return []
+
+
+def require_writable(what: str, path: Path) -> None:
+    """`check_output_dir` as a PreflightError, for a command about to work towards writing `path`."""
+    problems = check_output_dir(what, path)
+    if problems:
+        raise PreflightError(problems)
 
 
 def check_udp_url(option: str, url: str | None) -> list[str]:

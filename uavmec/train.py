@@ -267,6 +267,9 @@ def cmd_train(base: Scenario, args: Any) -> int:
                         episode_slots=args.episode_slots,
                         steps=args.steps, init_seed=args.init_seed, progress=not args.quiet,
                         validation_seeds=validation, validation_slots=args.validation_slots)
+    from uavmec.preflight import require_writable
+
+    require_writable("--out", args.out)  # before training, not after minutes of it
     t0, c0 = time.perf_counter(), time.process_time()
     net, untrained, curve = train(base, opts)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -24,8 +24,51 @@ def test_a_missing_notes_file_is_one_line(tmp_path: Path, capsys: pytest.Capture
     code = main(["planner-report", "--render", "--results", str(tmp_path), "--out", str(tmp_path / "p.md"),
                  "--notes", str(missing)])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and err == f"uavmec planner-report: --notes {missing}: no such file"
+    # every problem is said at once: here the empty results folder too
+    assert code == 2 and err.splitlines()[0] == f"uavmec: error: --notes {missing}: no such file", err
     assert not (tmp_path / "p.md").exists()
+
+
+def test_rendering_an_empty_results_folder_keeps_the_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A wrong --results with --render would blank the report; it is one line and the report stays."""
+    from uavmec.cli import main
+
+    report = tmp_path / "planner.md"
+    report.write_text("the old report\n")
+    empty = tmp_path / "nothing-here"
+    code = main(["planner-report", "--render", "--results", str(empty), "--out", str(report)])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err == (f"uavmec: error: --results {empty}: none of the 60 runs asked for is there (run "
+                                 f"without --render to compute them, or name the folder that holds them)"), err
+    assert report.read_text() == "the old report\n"
+
+
+@pytest.mark.parametrize(("policies", "said"), [
+    ("greedy,grredy", "unknown grredy"),
+    (",", "names none"),
+])
+def test_unknown_policies_are_one_line_before_any_run(policies: str, said: str, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from uavmec.cli import main
+
+    code = main(["planner-report", "--policies", policies, "--results", str(tmp_path / "r"),
+                 "--out", str(tmp_path / "p.md")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err == (f"uavmec: error: --policies {policies!r}: {said} "
+                                 f"(choose from greedy,coordinated,prior,learned,random,dqn)"), err
+    assert not (tmp_path / "r").exists()  # nothing ran
+
+
+def test_an_unwritable_report_is_one_line_before_any_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from uavmec.cli import main
+
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    code = main(["planner-report", "--uavs", "3", "--seeds", "1", "--slots", "50", "--policies", "greedy",
+                 "--results", str(tmp_path / "r"), "--out", str(a_file / "p.md")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err == f"uavmec: error: --out {a_file / 'p.md'}: {a_file} is not a folder", err
+    assert not (tmp_path / "r").exists()  # nothing ran
 
 
 def _result(policy: str, k: int, seed: int, urgency: float) -> dict[str, object]:
