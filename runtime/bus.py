@@ -11,6 +11,7 @@ import json
 import logging
 import os
 import queue
+import re
 import socket
 import threading
 import time
@@ -79,7 +80,10 @@ def open_session(endpoints: Endpoints) -> zenoh.Session:
     handler runs only between Python bytecodes: a main thread inside zenoh.open ignored SIGTERM and
     Ctrl-C until it returned. The main thread therefore opens from a helper thread and waits on it
     with an interruptible join, so SIGINT and SIGTERM end a service that is still connecting."""
-    config = endpoints.config()
+    try:
+        config = endpoints.config()
+    except zenoh.ZError as bad:
+        raise not_opened(endpoints.listen, endpoints.connect, bad) from bad
     box: dict[str, Any] = {}
 
     def run() -> None:
@@ -104,7 +108,17 @@ def open_session(endpoints: Endpoints) -> zenoh.Session:
         who = "router" if endpoints.mode == "client" else "router or peer"
         raise TimeoutError(f"no Zenoh {who} answered at {', '.join(endpoints.connect)} within "
                            f"{endpoints.connect_timeout_s:g} s (is it running? is the locator right?)") from err
+    if isinstance(err, zenoh.ZError):  # a locator it cannot bind or parse, a port in use, a bad config
+        raise not_opened(endpoints.listen, endpoints.connect, err) from err
     raise err
+
+
+def not_opened(listen: Iterable[str], connect: Iterable[str], err: BaseException, what: str = "a session"
+               ) -> ValueError:
+    """One line: the endpoints, and zenoh's reason without the Rust source locations it carries."""
+    where = ", ".join([*(f"listen {e}" for e in listen), *(f"connect {e}" for e in connect)])
+    reason = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", str(err)).strip()
+    return ValueError(f"Zenoh could not open {what} ({where or 'no endpoints'}): {reason}")
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> None:

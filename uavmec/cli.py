@@ -7,7 +7,6 @@ equation with its parameters and their sources, is docs/MODEL.md.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import threading
@@ -317,9 +316,11 @@ def _at_least_one(args: argparse.Namespace, *names: str) -> None:
 
 def _endpoints_of(args: argparse.Namespace) -> Endpoints:
     from runtime.bus import Endpoints
+    from uavmec.preflight import check_endpoint_syntax, read_json_object
 
+    check_endpoint_syntax(args.listen, args.connect)
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
-    extra = json.loads(args.zenoh_config.read_text()) if getattr(args, "zenoh_config", None) else {}
+    extra = read_json_object("--zenoh-config", args.zenoh_config) if getattr(args, "zenoh_config", None) else {}
     return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra,
                      connect_timeout_s=getattr(args, "connect_timeout", CONNECT_TIMEOUT_S))
 
@@ -340,6 +341,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from uavmec.recorder import RecordOptions, parse_size, record
 
     require_writable("--out", args.out)
+    endpoints = _endpoints_of(args)
     _service_setup()
     opts = RecordOptions(out=args.out, split_size=parse_size(args.split_size) if args.split_size else None,
                          chunk_size=parse_size(args.chunk_size), flush_interval_s=args.flush_interval,
@@ -347,7 +349,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     stop = _stop_on_signals()
     if not args.quiet:
         print(f"recording uavmec/{args.run_id}/** to {args.out}", flush=True)
-    stats = record(Keys(args.run_id), _endpoints_of(args), opts, stop)
+    stats = record(Keys(args.run_id), endpoints, opts, stop)
     print(f"recorded {sum(stats.messages.values())} messages on {len(stats.messages)} topics, "
           f"{stats.bytes / 1e6:.2f} MB in {len(stats.paths)} file(s) -> {', '.join(map(str, stats.paths))}"
           + (f"; rejected {dict(stats.rejected)}" if stats.rejected else "")
@@ -524,7 +526,7 @@ def build_parser() -> argparse.ArgumentParser:
     ro = sub.add_parser("router", help="a Zenoh router (for docker-compose and multi-host runs)")
     ro.add_argument("--listen", action="append", default=[], metavar="LOCATOR",
                     help="locator to listen on (default tcp/0.0.0.0:7447)")
-    ro.add_argument("--config-json", type=Path, help="extra Zenoh configuration (JSON5) merged in")
+    ro.add_argument("--config-json", type=Path, help="extra Zenoh configuration (a JSON object) merged in")
     ro.set_defaults(func=cmd_router)
 
     rec = sub.add_parser("record", help="record a run's whole key space to MCAP (with Foxglove views)")
@@ -575,6 +577,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     follow_parent()  # a child of `uavmec up` ends with it
     args = build_parser().parse_args(argv)
+    import signal
+
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         settle_learning(args)
         code: int = _profiled(args) if os.environ.get("UAVMEC_PROFILE") else args.func(args)
@@ -585,6 +590,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("uavmec: interrupted", file=sys.stderr)
         return 130
+    finally:  # a command run in-process (a test, a notebook) leaves no signal handler of its own behind
+        if threading.current_thread() is threading.main_thread():
+            for sig, handler in handlers.items():
+                if handler is not None:
+                    signal.signal(sig, handler)
     return code
 
 

@@ -11,6 +11,7 @@ import re
 import socket
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 from protocol.mavlink.addresses import split_udp_spec
 
@@ -43,6 +44,23 @@ def check_file(what: str, path: Path | None) -> list[str]:
     except OSError as err:
         return [f"{what} {path}: cannot be read ({err.strerror})"]
     return []
+
+
+def read_json_object(option: str, path: Path) -> dict[str, Any]:
+    """A JSON file holding an object (extra Zenoh configuration), or PreflightError saying what is wrong."""
+    import json
+
+    problems = check_file(option, path)
+    if not problems:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            problems = [f"{option} {path}: not JSON ({err})"]
+        else:
+            if isinstance(data, dict):
+                return data
+            problems = [f"{option} {path}: holds a JSON {type(data).__name__}, not an object of Zenoh settings"]
+    raise PreflightError(problems)
 
 
 def check_key_file(path: Path | None) -> list[str]:
@@ -104,17 +122,20 @@ def check_udp_url(option: str, url: str | None) -> list[str]:
 _LOCATOR = re.compile(r"^(?P<proto>[a-z0-9-]+)/(?P<addr>[^#?]+)(?:[#?].*)?$")
 
 
-def check_locator(locator: str, *, probe: bool = True) -> list[str]:
-    """A Zenoh locator (`PROTO/ADDRESS`); a tcp/tls one that nothing listens on is reported too."""
+def check_locator(locator: str, *, probe: bool = True, option: str = "--connect") -> list[str]:
+    """A Zenoh locator (`PROTO/ADDRESS`) given to `option`; with probe, a tcp/tls one that nothing listens on
+    is reported too."""
     found = _LOCATOR.match(locator)
     if found is None or found["proto"] not in ZENOH_PROTOCOLS:
-        return [f"--connect {locator}: not a Zenoh locator (expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447)"]
+        return [f"{option} {locator}: not a Zenoh locator (expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447)"]
     if found["proto"] not in ("tcp", "tls"):
         return []
     host, sep, port = found["addr"].rpartition(":")
     host = host.strip("[]")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
-        return [f"--connect {locator}: expected {found['proto']}/HOST:PORT with a port in 1..65535"]
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535 or (option == "--connect"
+                                                                                   and int(port) == 0):
+        return [f"{option} {locator}: expected {found['proto']}/HOST:PORT with a port in "
+                f"{'1' if option == '--connect' else '0'}..65535"]
     if not probe:
         return []
     try:
@@ -129,6 +150,15 @@ def check_locator(locator: str, *, probe: bool = True) -> list[str]:
 
 def check_locators(locators: Iterable[str]) -> list[str]:
     return [p for loc in locators for p in check_locator(loc)]
+
+
+def check_endpoint_syntax(listen: Iterable[str], connect: Iterable[str]) -> None:
+    """--listen and --connect locators well formed (no probe: a service waits for its router), else
+    PreflightError with one line per bad one."""
+    problems = [*(p for loc in listen for p in check_locator(loc, probe=False, option="--listen")),
+                *(p for loc in connect for p in check_locator(loc, probe=False))]
+    if problems:
+        raise PreflightError(problems)
 
 
 def check_model(policy: str, path: Path | None) -> list[str]:

@@ -11,7 +11,8 @@ from typing import Any
 
 import zenoh
 
-from runtime.bus import _merge
+from runtime.bus import _merge, not_opened
+from uavmec.preflight import check_endpoint_syntax, read_json_object
 
 log = logging.getLogger("uavmec.router")
 
@@ -26,11 +27,16 @@ def router_config(listen: list[str], extra: dict[str, Any] | None = None) -> zen
 def serve_router(listen: list[str], config_json: Path | None = None) -> int:
     """Run a router until SIGINT/SIGTERM."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    extra = json.loads(config_json.read_text()) if config_json is not None else None
+    extra = read_json_object("--config-json", config_json) if config_json is not None else None
+    check_endpoint_syntax(listen, ())
+    try:
+        session = zenoh.open(router_config(listen, extra))
+    except zenoh.ZError as err:  # a port in use, an address this host does not have
+        raise not_opened(listen, (), err, "the router") from err
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(router_config(listen, extra)) as session:
+    with session:
         log.info("router %s listening on %s", session.zid(), ", ".join(listen))
         print(f"router listening on {', '.join(listen)}", flush=True)
         stop.wait()

@@ -1,0 +1,84 @@
+"""A locator a service is to listen on or connect to is one line when it is wrong: malformed ones before
+anything opens, ones zenoh refuses (an address in use, one this host lacks) with zenoh's reason, never a
+traceback with Rust source paths (real Zenoh)."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from uavmec.cli import main
+
+
+@pytest.fixture
+def port_in_use() -> Iterator[int]:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        yield s.getsockname()[1]
+
+
+@pytest.mark.parametrize(("argv", "line"), [
+    (["router", "--listen", "tcp/127.0.0.1:99999"],
+     "--listen tcp/127.0.0.1:99999: expected tcp/HOST:PORT with a port in 0..65535"),
+    (["router", "--listen", "localhost"],
+     "--listen localhost: not a Zenoh locator (expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447)"),
+    (["record", "--out", "OUT", "--listen", "foo"],
+     "--listen foo: not a Zenoh locator (expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447)"),
+    (["twin", "--uavs", "2", "--slots", "5", "--connect", "tcp/127.0.0.1:0"],
+     "--connect tcp/127.0.0.1:0: expected tcp/HOST:PORT with a port in 1..65535"),
+])
+def test_a_malformed_locator_is_one_line_before_anything_opens(argv: list[str], line: str, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.mcap"
+    assert main([str(out) if a == "OUT" else a for a in argv]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.strip() == f"uavmec: error: {line}", captured.err
+    assert "recording" not in captured.out and not out.exists()
+
+
+@pytest.mark.parametrize(("command", "what"), [("router", "the router"), ("record", "a session")])
+def test_a_port_in_use_is_zenohs_reason_in_one_line(command: str, what: str, port_in_use: int, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    locator = f"tcp/127.0.0.1:{port_in_use}"
+    extra = ["--out", str(tmp_path / "r.mcap"), "--quiet"] if command == "record" else []
+    assert main([command, "--listen", locator, *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"uavmec: error: Zenoh could not open {what} (listen {locator}): "), err
+    assert "Address already in use" in err and ".rs:" not in err and "\n" not in err, err
+
+
+@pytest.mark.parametrize(("text", "said"), [
+    ('{"mode": "peer",}', "not JSON (Expecting property name enclosed in double quotes: line 1 column 17 (char 16))"),
+    ("[1, 2]", "holds a JSON list, not an object of Zenoh settings"),
+    (None, "no such file"),
+])
+@pytest.mark.parametrize("argv", [["router", "--config-json"], ["record", "--out", "OUT", "--zenoh-config"]])
+def test_extra_zenoh_settings_that_are_not_a_json_object_are_one_line(argv: list[str], text: str | None, said: str,
+                                                                     tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    extra = tmp_path / "zenoh.json"
+    if text is not None:
+        extra.write_text(text)
+    out = tmp_path / "r.mcap"
+    assert main([*(str(out) if a == "OUT" else a for a in argv), str(extra)]) == 2
+    assert capsys.readouterr().err.strip() == f"uavmec: error: {argv[-1]} {extra}: {said}"
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [
+    ["replay", "NO-SUCH.mcap", "--speed", "inf"],  # failed after replay had installed its stop handlers
+    ["record", "--out", "OUT", "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "0.5", "--quiet"],
+])
+def test_a_command_run_in_process_leaves_the_signal_handlers_as_they_were(argv: list[str], tmp_path: Path) -> None:
+    """A handler left behind is inherited by every child forked later (the engine's allocation process
+    then ignored SIGTERM and outlived its close)."""
+    import signal
+
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    assert main([str(tmp_path / "r.mcap") if a == "OUT" else str(tmp_path / a) if a.endswith(".mcap") else a
+                 for a in argv]) == 2
+    assert {sig: signal.getsignal(sig) for sig in before} == before
