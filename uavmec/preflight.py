@@ -113,10 +113,40 @@ def check_udp_url(option: str, url: str | None) -> list[str]:
     if url is None:
         return []
     try:
-        split_udp_spec(url)
+        _, (host, port) = split_udp_spec(url)
     except ValueError as err:
         return [f"{option} {url}: {err}"]
+    if re.fullmatch(r"[0-9.]+", host):
+        import ipaddress
+
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            return [f"{option} {url}: {host} is not an IPv4 address"]
+        return []
+    if _resolves(host, port) is False:
+        return [f"{option} {url}: no address is known for the host {host} (a typo?)"]
     return []
+
+
+def _resolves(host: str, port: int) -> bool | None:
+    """Whether `host` has an address; None when the resolver does not answer within PROBE_S (then say nothing:
+    no answer is not a wrong name)."""
+    import threading
+
+    answer: list[bool] = []
+
+    def ask() -> None:
+        try:
+            socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_DGRAM)
+            answer.append(True)
+        except (OSError, UnicodeError):
+            answer.append(False)
+
+    asker = threading.Thread(target=ask, daemon=True)
+    asker.start()
+    asker.join(PROBE_S)
+    return answer[0] if answer else None
 
 
 _LOCATOR = re.compile(r"^(?P<proto>[a-z0-9-]+)/(?P<addr>[^#?]+)(?:[#?].*)?$")
@@ -182,6 +212,11 @@ def check_model(policy: str, path: Path | None) -> list[str]:
             if fh.read(len(MODEL_MAGIC)) == MODEL_MAGIC:
                 return [f"--load-model {path}: a learned planner model (`uavmec train`); it flies with --policy "
                         f"learned, not --policy {policy}"]
+        import zipfile
+
+        if policy == "dqn" and not zipfile.is_zipfile(path):  # torch.save writes a zip; torch's own error is a page
+            return [f"--load-model {path}: not a DQN checkpoint (the zip file `--save-model` writes): truncated "
+                    f"or another kind of file"]
     return []
 
 

@@ -82,3 +82,30 @@ def test_a_command_run_in_process_leaves_the_signal_handlers_as_they_were(argv: 
     assert main([str(tmp_path / "r.mcap") if a == "OUT" else str(tmp_path / a) if a.endswith(".mcap") else a
                  for a in argv]) == 2
     assert {sig: signal.getsignal(sig) for sig in before} == before
+
+
+@pytest.mark.parametrize(("url", "problems"), [
+    ("udpout:127.0.0.1:14550", []),
+    ("udpin:0.0.0.0:14550", []),
+    ("udpout:localhost:14550", []),
+    ("udpout:999.1.1.1:14550", ["--gcs udpout:999.1.1.1:14550: 999.1.1.1 is not an IPv4 address"]),
+    ("udpout:nosuchhost.invalid:14550",  # RFC 2606: .invalid never resolves
+     ["--gcs udpout:nosuchhost.invalid:14550: no address is known for the host nosuchhost.invalid (a typo?)"]),
+])
+def test_a_ground_station_url_names_a_host_that_exists(url: str, problems: list[str]) -> None:
+    """`up --gcs udpout:999.1.1.1:14550` flew a whole run sending its MAVLink nowhere, without a word."""
+    from uavmec.preflight import check_udp_url
+
+    assert check_udp_url("--gcs", url) == problems
+
+
+def test_a_truncated_dqn_checkpoint_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """torch's own error for it is a page of advice about weights_only."""
+    bad = tmp_path / "dqn.pt"
+    bad.write_bytes(b"PK\x03\x04" + b"\0" * 200)  # a zip's first bytes, cut off
+    out = tmp_path / "run"
+    assert main(["sim", "--uavs", "2", "--slots", "5", "--policy", "dqn", "--load-model", str(bad),
+                 "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip() == (f"uavmec: error: --load-model {bad}: not a DQN checkpoint (the zip "
+                                               f"file `--save-model` writes): truncated or another kind of file")
+    assert not out.exists()
