@@ -203,6 +203,15 @@ def _service_setup() -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
+def _check_udp_urls(*options: tuple[str, str | None]) -> None:
+    """MAVLink UDP URLs (flag, value) well formed and naming a host that exists, before a service opens."""
+    from uavmec.preflight import PreflightError, check_udp_url
+
+    problems = [p for flag, url in options for p in check_udp_url(flag, url)]
+    if problems:
+        raise PreflightError(problems)
+
+
 def cmd_twin(args: argparse.Namespace) -> int:
     from twin.mavlink_bridge import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
@@ -211,6 +220,7 @@ def cmd_twin(args: argparse.Namespace) -> int:
     if args.fleet_from_autopilots and (args.mavlink or args.gcs):
         raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
                          "--gcs (the twin's simulated flight controllers)")
+    _check_udp_urls(("--gcs", args.gcs))
     _service_setup()  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     model = (args.load_model or DEFAULT_MODEL) if args.policy == "learned" else None
@@ -241,6 +251,7 @@ def cmd_cloud(args: argparse.Namespace) -> int:
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.service import AgentMavlinkOptions, serve_agent
 
+    _check_udp_urls(("--fc", args.fc))
     _service_setup()
     mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key, bring_up=args.bring_up)
     opts, bus = _open_bus(args, f"agent-{args.id}")

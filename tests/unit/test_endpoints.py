@@ -109,3 +109,16 @@ def test_a_truncated_dqn_checkpoint_is_one_line(tmp_path: Path, capsys: pytest.C
     assert capsys.readouterr().err.strip() == (f"uavmec: error: --load-model {bad}: not a DQN checkpoint (the zip "
                                                f"file `--save-model` writes): truncated or another kind of file")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("argv", "line"), [
+    (["twin", "--uavs", "2", "--slots", "5", "--gcs", "udpout:999.1.1.1:14550"],
+     "--gcs udpout:999.1.1.1:14550: 999.1.1.1 is not an IPv4 address"),
+    (["agent", "--id", "0", "--fc", "udpout:twin.invalid:14541"],
+     "--fc udpout:twin.invalid:14541: no address is known for the host twin.invalid (a typo?)"),
+])
+def test_a_service_checks_its_mavlink_url_before_it_joins(argv: list[str], line: str,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    # nothing listens on port 9: a service that tried to join first would wait out its connect timeout
+    assert main([*argv, "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "30"]) == 2
+    assert capsys.readouterr().err.strip() == f"uavmec: error: {line}"
