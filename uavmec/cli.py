@@ -329,7 +329,8 @@ def _endpoints_of(args: argparse.Namespace) -> Endpoints:
     from runtime.bus import Endpoints
     from uavmec.preflight import check_endpoint_syntax, read_json_object
 
-    check_endpoint_syntax(args.listen, args.connect)
+    if not getattr(args, "zenoh_config", None):  # a config file may bring its own endpoints
+        check_endpoint_syntax(args.listen, args.connect)
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
     extra = read_json_object("--zenoh-config", args.zenoh_config) if getattr(args, "zenoh_config", None) else {}
     return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra,
@@ -369,8 +370,11 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from uavmec.recording import recording_paths
     from uavmec.replay import ReplayOptions, replay
 
+    for path in args.recording:  # a missing recording first: it is what a replay is about
+        recording_paths(path)
     _service_setup()
     opts = ReplayOptions(speed=args.speed, run_id=args.run_id, wait_for=tuple(args.wait_for),
                          join_timeout_s=args.join_timeout)

@@ -30,6 +30,8 @@ def port_in_use() -> Iterator[int]:
      "--listen foo: not a Zenoh locator (expected PROTO/HOST:PORT, e.g. tcp/127.0.0.1:7447)"),
     (["twin", "--uavs", "2", "--slots", "5", "--connect", "tcp/127.0.0.1:0"],
      "--connect tcp/127.0.0.1:0: expected tcp/HOST:PORT with a port in 1..65535"),
+    (["cloud"], "no --connect or --listen locator: give --connect tcp/HOST:PORT of a router (`uavmec router` "
+                "listens on tcp/0.0.0.0:7447) or --listen tcp/HOST:PORT for others to join"),
 ])
 def test_a_malformed_locator_is_one_line_before_anything_opens(argv: list[str], line: str, tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
@@ -70,7 +72,8 @@ def test_extra_zenoh_settings_that_are_not_a_json_object_are_one_line(argv: list
 
 
 @pytest.mark.parametrize("argv", [
-    ["replay", "NO-SUCH.mcap", "--speed", "inf"],  # failed after replay had installed its stop handlers
+    # each fails (nothing answers on port 9) after it has set its handlers: the service's, the recorder's
+    ["twin", "--uavs", "2", "--slots", "5", "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "0.5"],
     ["record", "--out", "OUT", "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "0.5", "--quiet"],
 ])
 def test_a_command_run_in_process_leaves_the_signal_handlers_as_they_were(argv: list[str], tmp_path: Path) -> None:
@@ -79,8 +82,7 @@ def test_a_command_run_in_process_leaves_the_signal_handlers_as_they_were(argv: 
     import signal
 
     before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    assert main([str(tmp_path / "r.mcap") if a == "OUT" else str(tmp_path / a) if a.endswith(".mcap") else a
-                 for a in argv]) == 2
+    assert main([str(tmp_path / "r.mcap") if a == "OUT" else a for a in argv]) == 2
     assert {sig: signal.getsignal(sig) for sig in before} == before
 
 
