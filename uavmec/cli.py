@@ -203,11 +203,10 @@ def _service_setup() -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
-def _check_udp_urls(*options: tuple[str, str | None]) -> None:
-    """MAVLink UDP URLs (flag, value) well formed and naming a host that exists, before a service opens."""
-    from uavmec.preflight import PreflightError, check_udp_url
+def _check_urls(problems: list[str]) -> None:
+    """MAVLink URLs checked (uavmec.preflight) before a service opens: PreflightError if any is wrong."""
+    from uavmec.preflight import PreflightError
 
-    problems = [p for flag, url in options for p in check_udp_url(flag, url)]
     if problems:
         raise PreflightError(problems)
 
@@ -220,7 +219,9 @@ def cmd_twin(args: argparse.Namespace) -> int:
     if args.fleet_from_autopilots and (args.mavlink or args.gcs):
         raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
                          "--gcs (the twin's simulated flight controllers)")
-    _check_udp_urls(("--gcs", args.gcs))
+    from uavmec.preflight import check_udp_url
+
+    _check_urls(check_udp_url("--gcs", args.gcs))
     _service_setup()  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     model = (args.load_model or DEFAULT_MODEL) if args.policy == "learned" else None
@@ -250,8 +251,9 @@ def cmd_cloud(args: argparse.Namespace) -> int:
 
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.service import AgentMavlinkOptions, serve_agent
+    from uavmec.preflight import check_fc_url
 
-    _check_udp_urls(("--fc", args.fc))
+    _check_urls(check_fc_url(args.fc))
     _service_setup()
     mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key, bring_up=args.bring_up)
     opts, bus = _open_bus(args, f"agent-{args.id}")

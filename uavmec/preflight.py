@@ -116,6 +116,25 @@ def check_udp_url(option: str, url: str | None) -> list[str]:
         _, (host, port) = split_udp_spec(url)
     except ValueError as err:
         return [f"{option} {url}: {err}"]
+    return _check_host(option, url, host, port)
+
+
+def check_fc_url(url: str | None) -> list[str]:
+    """An agent's --fc: a UDP connection string as above, or tcp:HOST:PORT (an ArduPilot SITL)."""
+    if url is None:
+        return []
+    from agents.mavlink_link import parse_link_address
+
+    try:
+        link = parse_link_address(url)
+    except ValueError as err:
+        return [f"--fc {url}: {err}"]
+    host, port = link.send_to or link.listen_on or ("", 0)
+    return _check_host("--fc", url, host, port)
+
+
+def _check_host(option: str, url: str, host: str, port: int) -> list[str]:
+    """A dotted-number host is an IPv4 address; a name resolves."""
     if re.fullmatch(r"[0-9.]+", host):
         import ipaddress
 
@@ -162,10 +181,9 @@ def check_locator(locator: str, *, probe: bool = True, option: str = "--connect"
         return []
     host, sep, port = found["addr"].rpartition(":")
     host = host.strip("[]")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535 or (option == "--connect"
-                                                                                   and int(port) == 0):
-        return [f"{option} {locator}: expected {found['proto']}/HOST:PORT with a port in "
-                f"{'1' if option == '--connect' else '0'}..65535"]
+    lowest = 1 if option == "--connect" else 0  # one may listen on port 0 (the OS picks), not connect to it
+    if not sep or not host or not port.isdigit() or not lowest <= int(port) <= 65535:
+        return [f"{option} {locator}: expected {found['proto']}/HOST:PORT with a port in {lowest}..65535"]
     if not probe:
         return []
     try:

@@ -124,3 +124,16 @@ def test_a_service_checks_its_mavlink_url_before_it_joins(argv: list[str], line:
     # nothing listens on port 9: a service that tried to join first would wait out its connect timeout
     assert main([*argv, "--connect", "tcp/127.0.0.1:9", "--connect-timeout", "30"]) == 2
     assert capsys.readouterr().err.strip() == f"uavmec: error: {line}"
+
+
+@pytest.mark.parametrize(("url", "problems"), [
+    ("tcp:127.0.0.1:5760", []),  # an ArduPilot SITL's SERIAL0
+    ("udpin:0.0.0.0:14541", []),
+    ("127.0.0.1:14541", []),
+    ("tcp:999.0.0.1:5760", ["--fc tcp:999.0.0.1:5760: 999.0.0.1 is not an IPv4 address"]),
+    ("tcp:sitl.invalid:5760", ["--fc tcp:sitl.invalid:5760: no address is known for the host sitl.invalid (a typo?)"]),
+])
+def test_an_agents_flight_controller_may_be_a_tcp_sitl(url: str, problems: list[str]) -> None:
+    from uavmec.preflight import check_fc_url
+
+    assert check_fc_url(url) == problems
