@@ -14,6 +14,11 @@ if "numpy" in sys.modules and os.environ.get("UAVMEC_PORTABLE_FLOATS") != "1":
 os.environ["UAVMEC_PORTABLE_FLOATS"] = "1"
 import core  # noqa: F401  (applies the setting before anything imports numpy)
 
+# A shell starts a background job (`cmd &`, no job control) with SIGINT ignored, and an ignored signal stays
+# ignored across exec: every service the tests spawn would then ignore the Ctrl-C the signal tests send it.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 
 @pytest.fixture(autouse=True)
 def _signal_handlers_as_they_were() -> Iterator[None]:
