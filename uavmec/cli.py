@@ -203,14 +203,6 @@ def _service_setup() -> None:
     signal.signal(signal.SIGTERM, on_term)
 
 
-def _check_urls(problems: list[str]) -> None:
-    """MAVLink URLs checked (uavmec.preflight) before a service opens: PreflightError if any is wrong."""
-    from uavmec.preflight import PreflightError
-
-    if problems:
-        raise PreflightError(problems)
-
-
 def cmd_twin(args: argparse.Namespace) -> int:
     from twin.mavlink_bridge import TwinMavlinkOptions
     from twin.service import RunSpec, serve_twin
@@ -219,9 +211,9 @@ def cmd_twin(args: argparse.Namespace) -> int:
     if args.fleet_from_autopilots and (args.mavlink or args.gcs):
         raise ValueError("--fleet-from-autopilots follows the real autopilots the agents fly: drop --mavlink and "
                          "--gcs (the twin's simulated flight controllers)")
-    from uavmec.preflight import check_udp_url
+    from uavmec.preflight import PreflightError, check_udp_url
 
-    _check_urls(check_udp_url("--gcs", args.gcs))
+    PreflightError.raise_if(check_udp_url("--gcs", args.gcs))  # before the service joins the mesh
     _service_setup()  # the world is numpy: importing torch only slowed the twin's start by seconds
     scn = scenario_from_args(args)
     model = (args.load_model or DEFAULT_MODEL) if args.policy == "learned" else None
@@ -251,9 +243,9 @@ def cmd_cloud(args: argparse.Namespace) -> int:
 
 def cmd_agent(args: argparse.Namespace) -> int:
     from agents.service import AgentMavlinkOptions, serve_agent
-    from uavmec.preflight import check_fc_url
+    from uavmec.preflight import PreflightError, check_fc_url
 
-    _check_urls(check_fc_url(args.fc))
+    PreflightError.raise_if(check_fc_url(args.fc))  # before the service joins the mesh
     _service_setup()
     mavlink = AgentMavlinkOptions(fc=args.fc, key_file=args.mavlink_key, bring_up=args.bring_up)
     opts, bus = _open_bus(args, f"agent-{args.id}")

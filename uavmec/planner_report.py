@@ -197,8 +197,7 @@ def cmd_planner_report(base: Scenario, args: Any) -> int:
     if args.render and wanted and len(missing) == len(wanted):  # rendering nothing would blank a report
         problems.append(f"--results {args.results}: none of the {len(wanted)} runs asked for is there "
                         f"(run without --render to compute them, or name the folder that holds them)")
-    if problems:
-        raise PreflightError(problems)
+    PreflightError.raise_if(problems)
     if not args.render:
         if missing:
             print(f"planner-report: {len(missing)} of {len(wanted)} runs to compute into {args.results} "

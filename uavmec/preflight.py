@@ -29,6 +29,12 @@ class PreflightError(ValueError):
         super().__init__("\nuavmec: error: ".join(problems))
         self.problems = problems
 
+    @classmethod
+    def raise_if(cls, problems: list[str]) -> None:
+        """Raise one for `problems`, if there are any."""
+        if problems:
+            raise cls(problems)
+
 
 def check_file(what: str, path: Path | None) -> list[str]:
     """A file an option names exists and can be read."""
@@ -103,9 +109,7 @@ def check_output_dir(what: str, path: Path | None) -> list[str]:
 
 def require_writable(what: str, path: Path) -> None:
     """`check_output_dir` as a PreflightError, for a command about to work towards writing `path`."""
-    problems = check_output_dir(what, path)
-    if problems:
-        raise PreflightError(problems)
+    PreflightError.raise_if(check_output_dir(what, path))
 
 
 def check_udp_url(option: str, url: str | None) -> list[str]:
@@ -209,8 +213,7 @@ def check_endpoint_syntax(listen: Iterable[str], connect: Iterable[str]) -> None
     if not listen and not connect:  # multicast scouting is off: such a session would find no one
         problems.append("no --connect or --listen locator: give --connect tcp/HOST:PORT of a router (`uavmec "
                         "router` listens on tcp/0.0.0.0:7447) or --listen tcp/HOST:PORT for others to join")
-    if problems:
-        raise PreflightError(problems)
+    PreflightError.raise_if(problems)
 
 
 def check_model(policy: str, path: Path | None) -> list[str]:
@@ -251,9 +254,7 @@ def run_file_problems(policy: str, load_model: Path | None, save_model: Path | N
 def check_sim(*, policy: str, load_model: Path | None, save_model: Path | None, out: Path) -> None:
     """What `uavmec sim` checks before it starts (and forks its allocation process): `run_file_problems`;
     PreflightError with one line per problem."""
-    problems = run_file_problems(policy, load_model, save_model, out)
-    if problems:
-        raise PreflightError(problems)
+    PreflightError.raise_if(run_file_problems(policy, load_model, save_model, out))
 
 
 def check_up(*, policy: str, load_model: Path | None, save_model: Path | None, mavlink_key: Path | None,
@@ -266,8 +267,7 @@ def check_up(*, policy: str, load_model: Path | None, save_model: Path | None, m
         problems.append(f"--connect-timeout {connect_timeout_s:g}: must be > 0")
     if not problems:  # probe the endpoints last: a probe takes time when nothing answers
         problems += check_locators(connect)
-    if problems:
-        raise PreflightError(problems)
+    PreflightError.raise_if(problems)
 
 
 # -- a failed service's own words ------------------------------------------------------------------
