@@ -323,10 +323,11 @@ def _endpoints_of(args: argparse.Namespace) -> Endpoints:
     from runtime.bus import Endpoints
     from uavmec.preflight import check_endpoint_syntax, read_json_object
 
-    if not getattr(args, "zenoh_config", None):  # a config file may bring its own endpoints
+    config = getattr(args, "zenoh_config", None)
+    if not config:  # a config file may bring its own endpoints
         check_endpoint_syntax(args.listen, args.connect)
     mode = args.mode if args.mode != "auto" else ("peer" if args.listen else "client")
-    extra = read_json_object("--zenoh-config", args.zenoh_config) if getattr(args, "zenoh_config", None) else {}
+    extra = read_json_object("--zenoh-config", config) if config else {}
     return Endpoints(mode=mode, listen=tuple(args.listen), connect=tuple(args.connect), extra=extra,
                      connect_timeout_s=getattr(args, "connect_timeout", CONNECT_TIMEOUT_S))
 

@@ -200,16 +200,15 @@ def check_locator(locator: str, *, probe: bool = True, option: str = "--connect"
     return []
 
 
-def check_locators(locators: Iterable[str]) -> list[str]:
-    return [p for loc in locators for p in check_locator(loc)]
+def check_locators(locators: Iterable[str], *, probe: bool = True, option: str = "--connect") -> list[str]:
+    return [p for loc in locators for p in check_locator(loc, probe=probe, option=option)]
 
 
 def check_endpoint_syntax(listen: Iterable[str], connect: Iterable[str]) -> None:
     """--listen and --connect locators well formed (no probe: a service waits for its router), and at least
     one of them, else PreflightError with one line per problem."""
     listen, connect = list(listen), list(connect)
-    problems = [*(p for loc in listen for p in check_locator(loc, probe=False, option="--listen")),
-                *(p for loc in connect for p in check_locator(loc, probe=False))]
+    problems = [*check_locators(listen, probe=False, option="--listen"), *check_locators(connect, probe=False)]
     if not listen and not connect:  # multicast scouting is off: such a session would find no one
         problems.append("no --connect or --listen locator: give --connect tcp/HOST:PORT of a router (`uavmec "
                         "router` listens on tcp/0.0.0.0:7447) or --listen tcp/HOST:PORT for others to join")
