@@ -289,9 +289,10 @@ def cmd_up(args: argparse.Namespace) -> int:
 
         check_sitl(args.sitl, args.sitl_speedup, gcs=args.gcs)
 
+    scn = scenario_from_args(args)
     check_up(policy=args.policy, load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key,
              gcs=args.gcs, record=args.record, out=args.out, connect=args.connect,
-             connect_timeout_s=args.connect_timeout)
+             connect_timeout_s=args.connect_timeout, slots=args.slots, uavs=scn.fleet.count)
     from uavmec.launcher import UpOptions, final_line, up
     from uavmec.options import options_from_args
 
@@ -306,9 +307,9 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.sitl is not None:
         from uavmec.sitl import up_with_sitl
 
-        summary = up_with_sitl(scenario_from_args(args), opts, args.sitl, args.sitl_speedup)
+        summary = up_with_sitl(scn, opts, args.sitl, args.sitl_speedup)
     else:
-        summary = up(scenario_from_args(args), opts)
+        summary = up(scn, opts)
     print(final_line(summary, args.out))  # with what went wrong, if anything
     return 0
 

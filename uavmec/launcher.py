@@ -307,11 +307,11 @@ def sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, before)
 
 
-def preflight(opts: UpOptions) -> None:
+def preflight(scn: Scenario, opts: UpOptions) -> None:
     """Check what `up` can before it starts anything (`uavmec.preflight.check_up`)."""
     check_up(policy=opts.run.policy, load_model=opts.run.load_model, save_model=opts.run.save_model,
              mavlink_key=opts.mavlink_key, gcs=opts.gcs, record=opts.record, out=opts.out, connect=opts.connect,
-             connect_timeout_s=opts.connect_timeout_s)
+             connect_timeout_s=opts.connect_timeout_s, slots=opts.run.slots, uavs=scn.fleet.count)
 
 
 def checkpoint_bytes(path: Path) -> int:
@@ -375,7 +375,7 @@ def up(scn: Scenario, opts: UpOptions) -> dict[str, Any]:
     """Run the scenario as separate processes; returns the summary (also written to opts.out).
 
     Checks its inputs first (`preflight`); SIGTERM stops it as Ctrl-C does, its children with it."""
-    preflight(opts)
+    preflight(scn, opts)
     with sigterm_interrupts():
         return _up(scn, opts)
 

@@ -244,24 +244,51 @@ def check_model(policy: str, path: Path | None) -> list[str]:
     return []
 
 
+def check_run_memory(slots: int, uavs: int) -> list[str]:
+    """The run's per-slot log (`RunLog`, filled in memory and written at the end) fits in the memory this machine
+    has free: a typo in --slots would otherwise run for days and then fail."""
+    from uavmec.runlog import RunLog
+
+    need = slots * sum(array.nbytes for array in vars(RunLog.empty(1, uavs)).values())
+    free = available_memory_bytes()
+    if free is None or need <= free:
+        return []
+    return [f"--slots {slots}: the run's per-slot log at {uavs} UAVs needs {need / 2**30:.1f} GiB of memory, and "
+            f"this machine has {free / 2**30:.1f} GiB free (give fewer slots)"]
+
+
+def available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux); None where it cannot be read."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def run_file_problems(policy: str, load_model: Path | None, save_model: Path | None, out: Path) -> list[str]:
     """The files every run names (`sim` and `up`): the model it loads, the model and the run files it writes."""
     return [*check_model(policy, load_model), *check_output_dir("--save-model", save_model),
             *check_output_dir("--out", out / "summary.json")]
 
 
-def check_sim(*, policy: str, load_model: Path | None, save_model: Path | None, out: Path) -> None:
-    """What `uavmec sim` checks before it starts (and forks its allocation process): `run_file_problems`;
-    PreflightError with one line per problem."""
-    PreflightError.raise_if(run_file_problems(policy, load_model, save_model, out))
+def check_sim(*, policy: str, load_model: Path | None, save_model: Path | None, out: Path, slots: int,
+              uavs: int) -> None:
+    """What `uavmec sim` checks before it starts (and forks its allocation process): `run_file_problems`, the
+    run log's memory; PreflightError with one line per problem."""
+    PreflightError.raise_if([*run_file_problems(policy, load_model, save_model, out),
+                             *check_run_memory(slots, uavs)])
 
 
 def check_up(*, policy: str, load_model: Path | None, save_model: Path | None, mavlink_key: Path | None,
-             gcs: str | None, record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float) -> None:
-    """What `uavmec up` checks before it starts anything: files (model, key, outputs), MAVLink URLs,
-    endpoints; PreflightError with one line per problem."""
-    problems = [*run_file_problems(policy, load_model, save_model, out), *check_key_file(mavlink_key),
-                *check_udp_url("--gcs", gcs), *check_output_dir("--record", record)]
+             gcs: str | None, record: Path | None, out: Path, connect: Iterable[str], connect_timeout_s: float,
+             slots: int, uavs: int) -> None:
+    """What `uavmec up` checks before it starts anything: files (model, key, outputs), the run log's memory,
+    MAVLink URLs, endpoints; PreflightError with one line per problem."""
+    problems = [*run_file_problems(policy, load_model, save_model, out), *check_run_memory(slots, uavs),
+                *check_key_file(mavlink_key), *check_udp_url("--gcs", gcs), *check_output_dir("--record", record)]
     if connect_timeout_s <= 0:
         problems.append(f"--connect-timeout {connect_timeout_s:g}: must be > 0")
     if not problems:  # probe the endpoints last: a probe takes time when nothing answers

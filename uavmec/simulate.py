@@ -24,7 +24,8 @@ def run_meta(scn: Scenario, opts: RunOptions, result: RunResult) -> dict[str, An
 
 def simulate(scn: Scenario, args: argparse.Namespace) -> dict[str, Any]:
     opts = dataclasses.replace(options_from_args(args), pipeline=not args.serial and len(os.sched_getaffinity(0)) > 1)
-    check_sim(policy=opts.policy, load_model=opts.load_model, save_model=opts.save_model, out=args.out)
+    check_sim(policy=opts.policy, load_model=opts.load_model, save_model=opts.save_model, out=args.out,
+              slots=opts.slots, uavs=scn.fleet.count)
     configure_torch(1)
     result = run(scn, opts)
     summary = summarize(result.log, result.books, run_meta(scn, opts, result), result.wall_s)

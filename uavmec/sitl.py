@@ -221,7 +221,7 @@ def up_with_sitl(scn: Scenario, opts: UpOptions, binary: Path, speedup: float = 
     check_sitl(binary, speedup, opts.gcs)
     opts = replace(opts, mavlink=False, extra_args={**opts.extra_args, "twin": (
         *opts.extra_args.get("twin", ()), "--fleet-from-autopilots")})
-    preflight(opts)
+    preflight(scn, opts)
     t0 = time.monotonic()
     with sigterm_interrupts(), SitlFleet(binary, scn, opts.out, speedup, base_port) as fleet:
         log.info("SITL: %d vehicles at --speedup %g; ground stations can attach to TCP %s", len(fleet.vehicles),
