@@ -1,0 +1,124 @@
+"""Is there room in where the UAVs go, over hundreds of slots? A region-level oracle against the prior (issue 12)
+
+`bench_planner_oracle.py` chooses among 8 m moves; this one chooses where to go. Every `--every` path steps,
+UAV by UAV (those before it on their new plans, those after it on their old ones), it tries `--candidates` + 1
+plans on exact copies of the world (same random streams): fly the prior, or fly to one of the stalest hotspots
+(coarse-map cells ranked by the staleness within 60 m, at least `--apart` m apart). On the way a UAV takes, of
+the moves that close at least 70 % of a step on its target, the one the prior scores best; within 20 m the plan
+ends and the prior takes over. Each trial flies `--horizon` path steps; the plan with the lowest summed urgency
+is kept. With a long enough horizon this is the rollout algorithm (one step of policy improvement over the
+prior); with a short one it harvests now at the later slots' cost. Path layer, no exploration. It flies the prior
+on the same seed too and prints both running means. No assertions. Costs about (candidates + 1) x K x horizon path
+steps per re-plan: at K = 9, 2 candidates, horizon 100, every 20: about 1300 CPU-s for 3000 slots.
+
+Run: OMP_NUM_THREADS=1 python bench/bench_planner_region_oracle.py [--uavs 9] [--seed 200] [--slots 3000]
+     [--every 20] [--horizon 100] [--candidates 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from bench_planner_oracle import PRIOR, clone
+from numpy.typing import NDArray
+
+from core.config import Scenario
+from core.kinematics import action_vectors
+from uavmec.train import PathWorld
+
+Plan = NDArray[np.float64] | None
+"""A UAV's target (x, y) in m, or None: fly the prior."""
+
+
+def hotspots(world: PathWorld, n: int, apart_m: float) -> list[NDArray[np.float64]]:
+    """The n coarse cells with the most staleness within 60 m, at least `apart_m` apart (greedy suppression)."""
+    c = world.coarse()
+    area = world.scn.area
+    xs = (np.arange(c.shape[0]) + 0.5) * area.width_m / c.shape[0]
+    ys = (np.arange(c.shape[1]) + 0.5) * area.height_m / c.shape[1]
+    pts = np.stack([g.ravel() for g in np.meshgrid(xs, ys, indexing="ij")], axis=1)
+    value = (np.linalg.norm(pts[:, None] - pts[None], axis=2) <= 60.0) @ c.ravel()
+    out: list[NDArray[np.float64]] = []
+    for i in np.argsort(-value):
+        if all(np.linalg.norm(pts[i] - p) >= apart_m for p in out):
+            out.append(pts[i])
+            if len(out) == n:
+                break
+    return out
+
+
+def planned_actions(world: PathWorld, plans: list[Plan]) -> NDArray[np.int64]:
+    """The prior's choices, except for UAVs on the way to a target; plans reached are set to None."""
+    scored = world.scored(PRIOR)
+    acts = scored.actions.copy()
+    moves = action_vectors(world.scn.fleet.step_m)
+    for u, target in enumerate(plans):
+        if target is None:
+            continue
+        here = world.state.uav_xy[u]
+        if np.linalg.norm(target - here) <= 20.0:
+            plans[u] = None
+            continue
+        gain = np.linalg.norm(target - here) - np.linalg.norm(target - (here + moves), axis=1)
+        ok = gain >= 0.7 * world.scn.fleet.step_m
+        acts[u] = int(np.argmax(np.where(ok, scored.scores[u], -np.inf))) if ok.any() else int(np.argmax(gain))
+    return acts
+
+
+def summed_urgency(world: PathWorld, plans: list[Plan], steps: int) -> float:
+    trial, plans = clone(world), list(plans)
+    n0 = len(trial.urgency)
+    for _ in range(steps):
+        trial.fly(planned_actions(trial, plans))
+    return float(np.sum(trial.urgency[n0:]))
+
+
+def flight(scn: Scenario, slots: int, args: argparse.Namespace | None) -> NDArray[np.float64]:
+    """Urgency per slot of the prior (args None) or of the oracle."""
+    world = PathWorld(scn)
+    plans: list[Plan] = [None] * scn.fleet.count
+    step = 0
+    while len(world.urgency) < slots:
+        if args is not None and step % args.every == 0:
+            spots = hotspots(world, args.candidates, args.apart)
+            for u in range(scn.fleet.count):
+                values = [summed_urgency(world, [*plans[:u], c, *plans[u + 1:]], args.horizon) for c in [None, *spots]]
+                plans[u] = [None, *spots][int(np.argmin(values))]
+        world.fly(planned_actions(world, plans))
+        step += 1
+    return np.array(world.urgency[:slots])
+
+
+def running(u: NDArray[np.float64], every: int) -> str:
+    mean = np.cumsum(u) / np.arange(1, u.size + 1)
+    return " ".join(f"{s}:{mean[s - 1]:.1f}" for s in range(every, u.size + 1, every))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--uavs", type=int, default=9)
+    ap.add_argument("--seed", type=int, default=200, help="default: a development seed, not an evaluation one")
+    ap.add_argument("--slots", type=int, default=3000)
+    ap.add_argument("--every", type=int, default=20, help="path steps between re-plans")
+    ap.add_argument("--horizon", type=int, default=100, help="path steps each trial flies")
+    ap.add_argument("--candidates", type=int, default=2, help="hotspots tried besides the prior")
+    ap.add_argument("--apart", type=float, default=100.0, help="m between hotspots")
+    args = ap.parse_args()
+    scn = Scenario().with_(fleet={"count": args.uavs}, seed=args.seed)
+    t0 = time.process_time()
+    prior = flight(scn, args.slots, None)
+    t1 = time.process_time()
+    oracle = flight(scn, args.slots, args)
+    t2 = time.process_time()
+    print(f"K={args.uavs} seed {args.seed}, {args.slots} slots, path layer; re-plan every {args.every} path steps, "
+          f"{args.candidates} hotspots, horizon {args.horizon} path steps", flush=True)
+    every = max(100, args.slots // 600 * 100)
+    print(f"prior  {prior.mean():.2f} ({t1 - t0:.0f} CPU-s), running mean {running(prior, every)}")
+    print(f"oracle {oracle.mean():.2f} ({t2 - t1:.0f} CPU-s), running mean {running(oracle, every)}: "
+          f"{100 * (oracle.mean() / prior.mean() - 1):+.1f} %")
+
+
+if __name__ == "__main__":
+    main()
