@@ -282,17 +282,6 @@ def cmd_planner_report(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from uavmec.preflight import check_up
-
-    if args.sitl is not None:
-        from uavmec.sitl import check_sitl
-
-        check_sitl(args.sitl, args.sitl_speedup, gcs=args.gcs)
-
-    scn = scenario_from_args(args)
-    check_up(policy=args.policy, load_model=args.load_model, save_model=args.save_model, mavlink_key=args.mavlink_key,
-             gcs=args.gcs, record=args.record, out=args.out, connect=args.connect,
-             connect_timeout_s=args.connect_timeout, slots=args.slots, uavs=scn.fleet.count)
     from uavmec.launcher import UpOptions, final_line, up
     from uavmec.options import options_from_args
 
@@ -304,6 +293,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                      answer_timeout_s=args.answer_timeout, mavlink=not args.no_mavlink, gcs=args.gcs,
                      mavlink_key=args.mavlink_key, secure=args.secure, checkpoint_every=args.checkpoint_every,
                      weights_every=args.weights_every, connect_timeout_s=args.connect_timeout)
+    scn = scenario_from_args(args)  # up() and up_with_sitl() check every input before they start anything
     if args.sitl is not None:
         from uavmec.sitl import up_with_sitl
 
