@@ -223,6 +223,8 @@ class Recorder:
             self.reject(err.kind, f"{s.key}: {err}")
             return
         if isinstance(msg, RunMeta):
+            if msg == self.meta:  # the twin's publish and its queryable's answer to our late-join query, both
+                return
             self._on_meta(msg)
         elif isinstance(msg, RunDone):
             self.done = msg

@@ -384,6 +384,19 @@ def test_malformed_samples_are_counted_never_written(tmp_path: Path) -> None:
             Draft202012Validator(json.loads(summary.schemas[ch.schema_id].data)).validate(json.loads(m.data))
 
 
+def test_the_run_meta_is_written_once_when_both_the_publish_and_the_query_answer_bring_it(tmp_path: Path) -> None:
+    path = tmp_path / "meta.mcap"
+    rec = Recorder(KEYS, RecordOptions(out=path, foxglove=False))
+    the_meta = encode(meta())
+    rec.handle(sample(KEYS.meta, the_meta))
+    rec.handle(sample(KEYS.meta, the_meta, 1))  # the same RunMeta again: the race of a recorder joining late
+    rec.handle(sample(KEYS.world_slot, encode(world(0))))
+    rec.close(dropped=0, wall_s=0.0)
+    _, msgs = read_all(path)
+    topics = Counter(ch.topic for _, ch, _ in msgs)
+    assert topics[KEYS.meta] == 1 and topics[KEYS.world_slot] == 1
+
+
 def _write_chunks(path: Path, chunks: int, per_chunk: int) -> None:
     rec = Recorder(KEYS, RecordOptions(out=path, foxglove=False))
     rec.handle(sample(KEYS.meta, encode(meta())))
