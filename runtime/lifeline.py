@@ -4,7 +4,8 @@ The launcher names itself in the child's environment (`PARENT_ENV`); `follow_par
 thing in the child, asks the kernel for SIGTERM when the parent dies (prctl PR_SET_PDEATHSIG, from
 the child itself: a `preexec_fn` is unsafe in the launcher, whose Zenoh threads are running) and
 starts a watchdog thread that sees the parent gone even where that signal is lost or its handler
-cannot run, sends SIGTERM itself, and ends the process outright after a grace period.
+cannot run, sends SIGTERM itself, and ends the process outright after a grace period. It also takes SIGINT
+back where the launcher ignored it (a background job): SIGINT is how the launcher asks its children to stop.
 """
 
 from __future__ import annotations
@@ -43,6 +44,10 @@ def follow_parent(grace_s: float = GRACE_S) -> int | None:
     if not value:
         return None
     parent = int(value)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN and threading.current_thread() is threading.main_thread():
+        # `up` started as a background job ignores SIGINT and its children inherit that, but SIGINT is how `up`
+        # asks them to stop (SIGTERM only after a grace period)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     direct = os.getppid() == parent  # else started through a wrapper (a shell): watch the PID itself
     if direct:
         parent_death_signal()

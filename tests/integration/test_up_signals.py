@@ -4,7 +4,7 @@
 - An endpoint that accepts TCP but never speaks Zenoh: `up` and each service give up after
   --connect-timeout with one line naming it.
 - A service blocked inside zenoh.open still ends on SIGINT and SIGTERM, and when its launcher is
-  SIGKILLed (runtime.lifeline).
+  SIGKILLed (runtime.lifeline); on SIGINT also when its launcher ignores SIGINT (a background job).
 - `up` killed with SIGINT, SIGTERM or SIGKILL while its services are starting and mid-run: no child
   of it is left.
 """
@@ -120,6 +120,30 @@ def test_service_blocked_connecting_ends(tmp_path: Path, mute_endpoint: str, how
         launcher.kill()
         launcher.wait()
     assert not _gone("blocked", 20), "the agent outlived its launcher"
+
+
+def test_service_of_a_launcher_that_ignores_sigint_still_stops_on_it(mute_endpoint: str) -> None:
+    """`up` run as a background job ignores SIGINT and its children inherit that; `up` stops them with SIGINT."""
+    agent = [*uavmec_command(), "agent", "--id", "0", "--run-id", "bgjob", "--connect", mute_endpoint,
+             "--connect-timeout", "100"]
+    launcher = subprocess.Popen([sys.executable, "-c", (
+        "import os, signal, subprocess, time\n"
+        "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+        f"p = subprocess.Popen({agent!r}, env={{**os.environ, {PARENT_ENV!r}: str(os.getpid())}}, "
+        "start_new_session=True)\n"
+        "print(p.pid, flush=True)\n"
+        "p.wait()\n"
+        "print(p.returncode, flush=True)\n")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert launcher.stdout is not None
+        pid = int(launcher.stdout.readline())
+        _until_connecting("bgjob")
+        os.kill(pid, signal.SIGINT)
+        assert launcher.stdout.readline().strip() == "130", "the agent did not end on SIGINT as interrupted"
+    finally:
+        launcher.kill()
+        launcher.wait()
+    assert not _gone("bgjob", 20)
 
 
 def _until_connecting(run_id: str, timeout_s: float = 90.0) -> None:
