@@ -6,19 +6,24 @@ plans on exact copies of the world (same random streams): fly the prior, or fly 
 (coarse-map cells ranked by the staleness within 60 m, at least `--apart` m apart). On the way a UAV takes, of
 the moves that close at least 70 % of a step on its target, the one the prior scores best; within 20 m the plan
 ends and the prior takes over. Each trial flies `--horizon` path steps; the plan with the lowest summed urgency
-is kept. With a long enough horizon this is the rollout algorithm (one step of policy improvement over the
+is kept. `--control` keeps the rollouts and drops the regions: its candidates are random 8 m moves of one UAV for
+one path step, then the prior: what the rollouts gain with no plan at all. `--fresh`
+gives every trial its own noise (arrivals, fading, ties), so that the trials are a model's predictions, not the
+future itself. With a long enough horizon this is the rollout algorithm (one step of policy improvement over the
 prior); with a short one it harvests now at the later slots' cost. Path layer, no exploration. It flies the prior
 on the same seed too and prints both running means. No assertions. Costs about (candidates + 1) x K x horizon path
 steps per re-plan: at K = 9, 2 candidates, horizon 100, every 20: about 1300 CPU-s for 3000 slots.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_planner_region_oracle.py [--uavs 9] [--seed 200] [--slots 3000]
-     [--every 20] [--horizon 100] [--candidates 2]
+     [--every 20] [--horizon 100] [--candidates 2] [--control] [--fresh]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
+from collections.abc import Iterator
 
 import numpy as np
 from bench_planner_oracle import PRIOR, clone
@@ -67,24 +72,55 @@ def planned_actions(world: PathWorld, plans: list[Plan]) -> NDArray[np.int64]:
     return acts
 
 
-def summed_urgency(world: PathWorld, plans: list[Plan], steps: int) -> float:
+def summed_urgency(world: PathWorld, plans: list[Plan], steps: int, first: NDArray[np.int64] | None = None,
+                   fresh: Iterator[int] | None = None) -> float:
+    """Summed urgency of `steps` path steps on `plans`, the first step flying `first` instead where given. With
+    `fresh` (a counter) the trial draws its own arrivals, fading and ties: a model that does not know the noise
+    to come, not even the same noise for the plans it compares."""
     trial, plans = clone(world), list(plans)
+    if fresh is not None:
+        g = np.random.default_rng([world.scn.seed, 7919, next(fresh)])
+        trial.streams = trial.streams._replace(
+            **{name: np.random.default_rng(g.integers(2**63)) for name in ("arrivals", "fading", "ties")})
     n0 = len(trial.urgency)
-    for _ in range(steps):
-        trial.fly(planned_actions(trial, plans))
+    for i in range(steps):
+        trial.fly(first if i == 0 and first is not None else planned_actions(trial, plans))
     return float(np.sum(trial.urgency[n0:]))
+
+
+def perturbed(world: PathWorld, args: argparse.Namespace, rng: np.random.Generator,
+              fresh: Iterator[int] | None) -> NDArray[np.int64]:
+    """The control: UAV by UAV, the prior's move or one of `candidates` random other 8 m moves, whichever the
+    same rollouts find best (then all on the prior)."""
+    acts = planned_actions(world, [None] * world.scn.fleet.count)
+    for u in range(acts.size):
+        options = [acts[u], *((acts[u] + rng.choice(np.arange(1, 9), args.candidates, replace=False)) % 9)]
+        values = []
+        for o in options:
+            trial = acts.copy()
+            trial[u] = o
+            values.append(summed_urgency(world, [None] * acts.size, args.horizon, trial, fresh))
+        acts[u] = options[int(np.argmin(values))]
+    return acts
 
 
 def flight(scn: Scenario, slots: int, args: argparse.Namespace | None) -> NDArray[np.float64]:
     """Urgency per slot of the prior (args None) or of the oracle."""
     world = PathWorld(scn)
     plans: list[Plan] = [None] * scn.fleet.count
+    rng = np.random.default_rng(scn.seed)
+    fresh = itertools.count(1) if args is not None and args.fresh else None
     step = 0
     while len(world.urgency) < slots:
+        if args is not None and args.control and step % args.every == 0:
+            world.fly(perturbed(world, args, rng, fresh))
+            step += 1
+            continue
         if args is not None and step % args.every == 0:
             spots = hotspots(world, args.candidates, args.apart)
             for u in range(scn.fleet.count):
-                values = [summed_urgency(world, [*plans[:u], c, *plans[u + 1:]], args.horizon) for c in [None, *spots]]
+                values = [summed_urgency(world, [*plans[:u], c, *plans[u + 1:]], args.horizon, None, fresh)
+                          for c in [None, *spots]]
                 plans[u] = [None, *spots][int(np.argmin(values))]
         world.fly(planned_actions(world, plans))
         step += 1
@@ -105,6 +141,10 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=100, help="path steps each trial flies")
     ap.add_argument("--candidates", type=int, default=2, help="hotspots tried besides the prior")
     ap.add_argument("--apart", type=float, default=100.0, help="m between hotspots")
+    ap.add_argument("--control", action="store_true",
+                    help="candidates are random one-step moves, not hotspots: the rollouts with no plan")
+    ap.add_argument("--fresh", action="store_true",
+                    help="each trial draws its own noise (arrivals, fading, ties): what a model of the world gains")
     args = ap.parse_args()
     scn = Scenario().with_(fleet={"count": args.uavs}, seed=args.seed)
     t0 = time.process_time()
@@ -116,7 +156,8 @@ def main() -> None:
           f"{args.candidates} hotspots, horizon {args.horizon} path steps", flush=True)
     every = max(100, args.slots // 600 * 100)
     print(f"prior  {prior.mean():.2f} ({t1 - t0:.0f} CPU-s), running mean {running(prior, every)}")
-    print(f"oracle {oracle.mean():.2f} ({t2 - t1:.0f} CPU-s), running mean {running(oracle, every)}: "
+    name = "control" if args.control else "oracle"
+    print(f"{name} {oracle.mean():.2f} ({t2 - t1:.0f} CPU-s), running mean {running(oracle, every)}: "
           f"{100 * (oracle.mean() / prior.mean() - 1):+.1f} %")
 
 
