@@ -7,10 +7,10 @@ plans on exact copies of the world (same random streams): fly the prior, or fly 
 the moves that close at least 70 % of a step on its target, the one the prior scores best; within 20 m the plan
 ends and the prior takes over. Each trial flies `--horizon` path steps; the plan with the lowest summed urgency
 is kept. `--control` keeps the rollouts and drops the regions: its candidates are random 8 m moves of one UAV for
-one path step, then the prior: what the rollouts gain with no plan at all. `--fresh`
-gives every trial its own noise (arrivals, fading, ties), so that the trials are a model's predictions, not the
-future itself. With a long enough horizon this is the rollout algorithm (one step of policy improvement over the
-prior); with a short one it harvests now at the later slots' cost. Path layer, no exploration. It flies the prior
+one path step, then the prior: what the rollouts gain with no plan at all. `--fresh` gives every trial its own
+noise (arrivals, fading, ties), so that the trials are a model's predictions, not the future itself. With a long
+enough horizon this is the rollout algorithm (one step of policy improvement over the prior); with a short one it
+harvests now at the later slots' cost. Path layer, no exploration. It flies the prior
 on the same seed too and prints both running means. No assertions. Costs about (candidates + 1) x K x horizon path
 steps per re-plan: at K = 9, 2 candidates, horizon 100, every 20: about 1300 CPU-s for 3000 slots.
 
@@ -105,24 +105,25 @@ def perturbed(world: PathWorld, args: argparse.Namespace, rng: np.random.Generat
 
 
 def flight(scn: Scenario, slots: int, args: argparse.Namespace | None) -> NDArray[np.float64]:
-    """Urgency per slot of the prior (args None) or of the oracle."""
+    """Urgency per slot of the prior (args None), of the oracle or of the control."""
     world = PathWorld(scn)
     plans: list[Plan] = [None] * scn.fleet.count
     rng = np.random.default_rng(scn.seed)
     fresh = itertools.count(1) if args is not None and args.fresh else None
     step = 0
     while len(world.urgency) < slots:
-        if args is not None and args.control and step % args.every == 0:
-            world.fly(perturbed(world, args, rng, fresh))
-            step += 1
-            continue
-        if args is not None and step % args.every == 0:
+        if args is None or step % args.every:
+            acts = planned_actions(world, plans)
+        elif args.control:
+            acts = perturbed(world, args, rng, fresh)
+        else:
             spots = hotspots(world, args.candidates, args.apart)
             for u in range(scn.fleet.count):
-                values = [summed_urgency(world, [*plans[:u], c, *plans[u + 1:]], args.horizon, None, fresh)
+                values = [summed_urgency(world, [*plans[:u], c, *plans[u + 1:]], args.horizon, fresh=fresh)
                           for c in [None, *spots]]
                 plans[u] = [None, *spots][int(np.argmin(values))]
-        world.fly(planned_actions(world, plans))
+            acts = planned_actions(world, plans)
+        world.fly(acts)
         step += 1
     return np.array(world.urgency[:slots])
 
