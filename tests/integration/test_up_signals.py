@@ -127,7 +127,7 @@ def test_service_of_a_launcher_that_ignores_sigint_still_stops_on_it(mute_endpoi
     agent = [*uavmec_command(), "agent", "--id", "0", "--run-id", "bgjob", "--connect", mute_endpoint,
              "--connect-timeout", "100"]
     launcher = subprocess.Popen([sys.executable, "-c", (
-        "import os, signal, subprocess, time\n"
+        "import os, signal, subprocess\n"
         "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
         f"p = subprocess.Popen({agent!r}, env={{**os.environ, {PARENT_ENV!r}: str(os.getpid())}}, "
         "start_new_session=True)\n"
