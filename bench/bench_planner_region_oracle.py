@@ -14,16 +14,24 @@ harvests now at the later slots' cost. Path layer, no exploration. It flies the 
 on the same seed too and prints both running means. No assertions. Costs about (candidates + 1) x K x horizon path
 steps per re-plan: at K = 9, 2 candidates, horizon 100, every 20: about 1300 CPU-s for 3000 slots.
 
-Run: OMP_NUM_THREADS=1 python bench/bench_planner_region_oracle.py [--uavs 9] [--seed 200] [--slots 3000]
-     [--every 20] [--horizon 100] [--candidates 2] [--control] [--fresh]
+With several `--seeds` it prints the mean change against the prior with its 95 % t-interval; `--workers` flies
+that many seeds at once (one core each), and `--out` keeps one JSON per seed, so that a sweep longer than a
+session resumes where it stopped.
+
+Run: OMP_NUM_THREADS=1 python bench/bench_planner_region_oracle.py [--uavs 9] [--seeds 200] [--slots 3000]
+     [--every 20] [--horizon 100] [--candidates 2] [--control] [--fresh] [--workers 1] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import json
 import time
 from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 from bench_planner_oracle import PRIOR, clone
@@ -31,7 +39,7 @@ from numpy.typing import NDArray
 
 from core.config import Scenario
 from core.kinematics import action_vectors
-from uavmec.train import PathWorld
+from uavmec.train import PathWorld, ci95, parse_ints
 
 Plan = NDArray[np.float64] | None
 """A UAV's target (x, y) in m, or None: fly the prior."""
@@ -133,33 +141,89 @@ def running(u: NDArray[np.float64], every: int) -> str:
     return " ".join(f"{s}:{mean[s - 1]:.1f}" for s in range(every, u.size + 1, every))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--uavs", type=int, default=9)
-    ap.add_argument("--seed", type=int, default=200, help="default: a development seed, not an evaluation one")
-    ap.add_argument("--slots", type=int, default=3000)
-    ap.add_argument("--every", type=int, default=20, help="path steps between re-plans")
-    ap.add_argument("--horizon", type=int, default=100, help="path steps each trial flies")
-    ap.add_argument("--candidates", type=int, default=2, help="hotspots tried besides the prior")
-    ap.add_argument("--apart", type=float, default=100.0, help="m between hotspots")
-    ap.add_argument("--control", action="store_true",
-                    help="candidates are random one-step moves, not hotspots: the rollouts with no plan")
-    ap.add_argument("--fresh", action="store_true",
-                    help="each trial draws its own noise (arrivals, fading, ties): what a model of the world gains")
-    args = ap.parse_args()
-    scn = Scenario().with_(fleet={"count": args.uavs}, seed=args.seed)
+def tag(args: argparse.Namespace) -> str:
+    """What a result file's name says about the run (all but the seed)."""
+    kind = "control" if args.control else f"oracle-c{args.candidates}-a{args.apart:g}"
+    return (f"k{args.uavs}-{args.slots}slots-{kind}-e{args.every}-h{args.horizon}"
+            f"{'-c' + str(args.candidates) if args.control else ''}{'-fresh' if args.fresh else ''}")
+
+
+@dataclass
+class SeedResult:
+    seed: int
+    prior: float
+    """mean urgency"""
+    oracle: float
+    """mean urgency of the oracle, or of the control"""
+    change_pct: float
+    cpu_s: tuple[float, float]
+    running: tuple[str, str]
+
+
+def one_seed(args: argparse.Namespace, seed: int) -> SeedResult:
+    """Fly the prior and the oracle (or control) on one seed."""
+    scn = Scenario().with_(fleet={"count": args.uavs}, seed=seed)
     t0 = time.process_time()
     prior = flight(scn, args.slots, None)
     t1 = time.process_time()
     oracle = flight(scn, args.slots, args)
     t2 = time.process_time()
-    print(f"K={args.uavs} seed {args.seed}, {args.slots} slots, path layer; re-plan every {args.every} path steps, "
-          f"{args.candidates} hotspots, horizon {args.horizon} path steps", flush=True)
     every = max(100, args.slots // 600 * 100)
-    print(f"prior  {prior.mean():.2f} ({t1 - t0:.0f} CPU-s), running mean {running(prior, every)}")
+    return SeedResult(seed, float(prior.mean()), float(oracle.mean()), float(100 * (oracle.mean() / prior.mean() - 1)),
+                      (round(t1 - t0, 1), round(t2 - t1, 1)), (running(prior, every), running(oracle, every)))
+
+
+def report(args: argparse.Namespace, r: SeedResult) -> None:
     name = "control" if args.control else "oracle"
-    print(f"{name} {oracle.mean():.2f} ({t2 - t1:.0f} CPU-s), running mean {running(oracle, every)}: "
-          f"{100 * (oracle.mean() / prior.mean() - 1):+.1f} %")
+    (cpu, run) = (r.cpu_s, r.running)
+    print(f"K={args.uavs} seed {r.seed}, {args.slots} slots, path layer; re-plan every {args.every} path steps, "
+          f"{args.candidates} {'random moves' if args.control else 'hotspots'}, horizon {args.horizon} path steps"
+          f"{', fresh noise' if args.fresh else ''}", flush=True)
+    print(f"prior  {r.prior:.2f} ({cpu[0]:.0f} CPU-s), running mean {run[0]}")
+    print(f"{name} {r.oracle:.2f} ({cpu[1]:.0f} CPU-s), running mean {run[1]}: {r.change_pct:+.1f} %",
+          flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--uavs", type=int, default=9)
+    ap.add_argument("--seeds", default="200", help="e.g. 200-204; default: a development seed, not an evaluation one")
+    ap.add_argument("--slots", type=int, default=3000)
+    ap.add_argument("--every", type=int, default=20, help="path steps between re-plans")
+    ap.add_argument("--horizon", type=int, default=100, help="path steps each trial flies")
+    ap.add_argument("--candidates", type=int, default=2, help="hotspots (or random moves) tried besides the prior")
+    ap.add_argument("--apart", type=float, default=100.0, help="m between hotspots")
+    ap.add_argument("--control", action="store_true",
+                    help="candidates are random one-step moves, not hotspots: the rollouts with no plan")
+    ap.add_argument("--fresh", action="store_true",
+                    help="each trial draws its own noise (arrivals, fading, ties): what a model of the world gains")
+    ap.add_argument("--workers", type=int, default=1, help="seeds flown at once, one process (and core) each")
+    ap.add_argument("--out", type=Path, help="a folder for one JSON per seed; seeds found there are not flown again")
+    args = ap.parse_args()
+    seeds = parse_ints(args.seeds, "--seeds")
+    done: dict[int, SeedResult] = {}
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        for s in seeds:
+            f = args.out / f"{tag(args)}-s{s}.json"
+            if f.exists():
+                d = json.loads(f.read_text())
+                done[s] = SeedResult(**{**d, "cpu_s": tuple(d["cpu_s"]), "running": tuple(d["running"])})
+                report(args, done[s])
+    todo = [s for s in seeds if s not in done]
+    with ProcessPoolExecutor(max_workers=max(1, min(args.workers, len(todo) or 1))) as pool:
+        futures = [pool.submit(one_seed, args, s) for s in todo]
+        for fut in as_completed(futures):
+            r = fut.result()
+            done[r.seed] = r
+            report(args, r)
+            if args.out is not None:
+                (args.out / f"{tag(args)}-s{r.seed}.json").write_text(json.dumps(asdict(r), indent=1) + "\n")
+    if len(seeds) > 1:
+        m, h = ci95([done[s].change_pct for s in seeds])
+        print(f"{len(seeds)} seeds: change against the prior {m:+.1f} +- {h:.1f} % (mean +- 95 % t-interval); "
+              f"prior {np.mean([done[s].prior for s in seeds]):.2f}, "
+              f"{'control' if args.control else 'oracle'} {np.mean([done[s].oracle for s in seeds]):.2f}")
 
 
 if __name__ == "__main__":
