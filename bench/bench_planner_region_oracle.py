@@ -25,6 +25,7 @@ Run: OMP_NUM_THREADS=1 python bench/bench_planner_region_oracle.py [--uavs 9] [-
 from __future__ import annotations
 
 import argparse
+import functools
 import itertools
 import json
 import time
@@ -45,14 +46,20 @@ Plan = NDArray[np.float64] | None
 """A UAV's target (x, y) in m, or None: fly the prior."""
 
 
+@functools.cache
+def _cells(shape: tuple[int, ...], width_m: float, height_m: float) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """The coarse cells' centres (n, 2) and which lie within 60 m of which (n, n): fixed for an area."""
+    xs = (np.arange(shape[0]) + 0.5) * width_m / shape[0]
+    ys = (np.arange(shape[1]) + 0.5) * height_m / shape[1]
+    pts = np.stack([g.ravel() for g in np.meshgrid(xs, ys, indexing="ij")], axis=1)
+    return pts, np.linalg.norm(pts[:, None] - pts[None], axis=2) <= 60.0
+
+
 def hotspots(world: PathWorld, n: int, apart_m: float) -> list[NDArray[np.float64]]:
     """The n coarse cells with the most staleness within 60 m, at least `apart_m` apart (greedy suppression)."""
     c = world.coarse()
-    area = world.scn.area
-    xs = (np.arange(c.shape[0]) + 0.5) * area.width_m / c.shape[0]
-    ys = (np.arange(c.shape[1]) + 0.5) * area.height_m / c.shape[1]
-    pts = np.stack([g.ravel() for g in np.meshgrid(xs, ys, indexing="ij")], axis=1)
-    value = (np.linalg.norm(pts[:, None] - pts[None], axis=2) <= 60.0) @ c.ravel()
+    pts, near = _cells(c.shape, world.scn.area.width_m, world.scn.area.height_m)
+    value = near @ c.ravel()
     out: list[NDArray[np.float64]] = []
     for i in np.argsort(-value):
         if all(np.linalg.norm(pts[i] - p) >= apart_m for p in out):
