@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import zenoh
 import zenoh.shm
@@ -32,6 +32,37 @@ SHM_MIN_BYTES = 1 << 20
 """payloads at least this large (weight blobs) use a shared-memory buffer."""
 SHM_POOL_BYTES = 64 << 20
 M = TypeVar("M", bound=Message)
+T = TypeVar("T")
+
+
+class Inbox(Generic[T]):
+    """A bounded FIFO that a Zenoh callback thread can always put into without blocking.
+
+    queue.Queue will not do: a KeyboardInterrupt (Ctrl-C, or the SIGTERM `up` turns into one) that lands inside
+    its `get(timeout)` can leave its mutex held for good. Every later put then blocks the callback's thread,
+    which zenoh-python runs as a non-daemon Python thread, and the process hangs at exit joining it.
+    queue.SimpleQueue is C with no such lock."""
+
+    def __init__(self, maxsize: int) -> None:
+        self.maxsize = maxsize
+        self._q: queue.SimpleQueue[T] = queue.SimpleQueue()
+
+    def offer(self, item: T) -> bool:
+        """Put `item` unless the inbox is full; False: it was dropped."""
+        if self._q.qsize() >= self.maxsize:
+            return False
+        self._q.put(item)
+        return True
+
+    def take(self, timeout_s: float | None = None) -> T | None:
+        """The oldest item, waiting up to `timeout_s` (None: not at all); None if there is none."""
+        try:
+            return self._q.get(timeout=timeout_s) if timeout_s is not None else self._q.get_nowait()
+        except queue.Empty:
+            return None
+
+    def empty(self) -> bool:
+        return self._q.empty()
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -147,7 +178,7 @@ class Bus:
         self.keys = keys
         self.service = service
         self.session = open_session(endpoints)
-        self.inbox: queue.Queue[Inbound] = queue.Queue(maxsize=inbox_size)
+        self.inbox: Inbox[Inbound] = Inbox(inbox_size)
         self.rejects = Rejects(service, log)
         self.rejected = self.rejects.counts
         self.dropped = 0
@@ -156,8 +187,8 @@ class Bus:
         self._subscribers: list[Any] = []
         self._tokens: list[Any] = []
         self._live: set[str] = set()
-        self._live_lock = threading.Lock()
-        self._live_changed = threading.Event()
+        self._live_news: Inbox[tuple[bool, str]] = Inbox(1 << 20)
+        """(alive, service) from the liveliness callback, applied to _live by whoever reads it (no lock: see Inbox)."""
         self.started = time.monotonic()
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -222,18 +253,13 @@ class Bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             item = Inbound(str(sample.key_expr), sample.payload.to_bytes())  # one copy, out of Zenoh's buffer
-            try:
-                self.inbox.put_nowait(item)
-            except queue.Full:
+            if not self.inbox.offer(item):
                 self.dropped += 1
 
         self._subscribers.append(self.session.declare_subscriber(key, on_sample))
 
     def poll(self, timeout_s: float) -> Inbound | None:
-        try:
-            return self.inbox.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
+        return self.inbox.take(timeout_s)
 
     def decode(self, item: Inbound, cls: type[M]) -> M | None:
         """The message, or None after counting (and logging once per kind) why it was rejected."""
@@ -258,13 +284,7 @@ class Bus:
         prefix = self.keys.root + "/alive/"
 
         def on_token(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr)[len(prefix):]
-            with self._live_lock:
-                if sample.kind == zenoh.SampleKind.PUT:
-                    self._live.add(name)
-                else:
-                    self._live.discard(name)
-            self._live_changed.set()
+            self._live_news.offer((sample.kind == zenoh.SampleKind.PUT, str(sample.key_expr)[len(prefix):]))
 
         self._subscribers.append(self.session.liveliness().declare_subscriber(self.keys.alive_all, on_token,
                                                                                history=True))
@@ -279,8 +299,13 @@ class Bus:
         return names
 
     def live(self) -> set[str]:
-        with self._live_lock:
-            return set(self._live)
+        while (news := self._live_news.take()) is not None:
+            alive, name = news
+            if alive:
+                self._live.add(name)
+            else:
+                self._live.discard(name)
+        return set(self._live)
 
     def wait_live(self, names: Iterable[str], timeout_s: float, on_wait: Callable[[set[str]], None] | None = None
                   ) -> set[str]:
@@ -293,8 +318,7 @@ class Bus:
                 return missing
             if on_wait is not None:
                 on_wait(missing)
-            self._live_changed.wait(timeout=min(0.5, max(0.0, deadline - time.monotonic())))
-            self._live_changed.clear()
+            time.sleep(min(0.05, max(0.0, deadline - time.monotonic())))
 
     def uptime_s(self) -> float:
         return time.monotonic() - self.started

@@ -19,14 +19,14 @@ new file (`run-000.mcap`, `run-001.mcap`, ...), each self-contained (schemas, ch
 
 A sample that does not decode as its key's message is never written to that key's channel (every
 message there validates against its schema): it is counted by kind and the first of each kind logged.
-The Zenoh callback only timestamps and copies the sample into a bounded queue (ARCHITECTURE.md §4.6).
+The Zenoh callback only timestamps and copies the sample into a bounded inbox (`runtime.bus.Inbox`,
+ARCHITECTURE.md §4.6).
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import queue
 import threading
 import time
 from collections import Counter
@@ -48,7 +48,7 @@ from protocol.messages import (
     message_of,
 )
 from protocol.schema import schema_json
-from runtime.bus import Bus, Endpoints
+from runtime.bus import Bus, Endpoints, Inbox
 from runtime.rejects import Rejects
 from uavmec import __version__, foxglove
 from uavmec.mcap_sink import McapSink
@@ -323,14 +323,12 @@ def record(keys: Keys, endpoints: Endpoints, opts: RecordOptions, stop: threadin
     with `--wait-for recorder` begins the run only once the recorder hears everything.
     """
     stop = stop or threading.Event()
-    inbox: queue.Queue[Sample] = queue.Queue(maxsize=opts.max_queue)
+    inbox: Inbox[Sample] = Inbox(opts.max_queue)
     dropped = 0
 
     def on_sample(sample: zenoh.Sample) -> None:
         nonlocal dropped
-        try:
-            inbox.put_nowait(Sample(time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
-        except queue.Full:
+        if not inbox.offer(Sample(time.time_ns(), str(sample.key_expr), sample.payload.to_bytes())):
             dropped += 1
 
     t0 = time.monotonic()
@@ -349,18 +347,13 @@ def record(keys: Keys, endpoints: Endpoints, opts: RecordOptions, stop: threadin
         end = EndOfRun(opts.linger_s)
         try:
             while not stop.is_set():
-                try:
-                    rec.handle(inbox.get(timeout=0.1))
-                except queue.Empty:
-                    pass
+                if (sample := inbox.take(0.1)) is not None:
+                    rec.handle(sample)
                 rec.sink.tick()
                 if end.over(rec.done is not None, bus.live(), inbox.empty()):
                     break
-            while True:  # what already arrived is written
-                try:
-                    rec.handle(inbox.get_nowait())
-                except queue.Empty:
-                    break
+            while (sample := inbox.take()) is not None:  # what already arrived is written
+                rec.handle(sample)
         finally:
             sub.undeclare()
             stats = rec.close(dropped, time.monotonic() - t0)
