@@ -31,7 +31,7 @@ class Interrupt(BaseException):
 @pytest.mark.skipif(threading.current_thread() is not threading.main_thread(), reason="signals need the main thread")
 def test_interrupts_inside_take_never_block_the_putting_thread() -> None:
     box: Inbox[int] = Inbox(1000)
-    armed = [True]
+    armed = [False]
 
     def on_alarm(signum: int, frame: object) -> None:
         if armed[0]:
@@ -56,11 +56,11 @@ def test_interrupts_inside_take_never_block_the_putting_thread() -> None:
         end = time.monotonic() + 4.0
         while time.monotonic() < end and longest[0] < 0.5:
             try:
+                armed[0] = True  # armed inside the try: the one Interrupt it allows lands here
                 while True:
                     box.take(0.001)
             except Interrupt:
                 interrupts += 1
-            armed[0] = True
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, before)
