@@ -148,11 +148,15 @@ def running(u: NDArray[np.float64], every: int) -> str:
     return " ".join(f"{s}:{mean[s - 1]:.1f}" for s in range(every, u.size + 1, every))
 
 
+def name(args: argparse.Namespace) -> str:
+    return "control" if args.control else "oracle"
+
+
 def tag(args: argparse.Namespace) -> str:
     """What a result file's name says about the run (all but the seed)."""
-    kind = "control" if args.control else f"oracle-c{args.candidates}-a{args.apart:g}"
-    return (f"k{args.uavs}-{args.slots}slots-{kind}-e{args.every}-h{args.horizon}"
-            f"{'-c' + str(args.candidates) if args.control else ''}{'-fresh' if args.fresh else ''}")
+    apart = "" if args.control else f"-a{args.apart:g}"
+    return (f"k{args.uavs}-{args.slots}slots-{name(args)}{apart}-e{args.every}-h{args.horizon}-c{args.candidates}"
+            f"{'-fresh' if args.fresh else ''}")
 
 
 @dataclass
@@ -181,13 +185,12 @@ def one_seed(args: argparse.Namespace, seed: int) -> SeedResult:
 
 
 def report(args: argparse.Namespace, r: SeedResult) -> None:
-    name = "control" if args.control else "oracle"
-    (cpu, run) = (r.cpu_s, r.running)
+    cpu, run = r.cpu_s, r.running
     print(f"K={args.uavs} seed {r.seed}, {args.slots} slots, path layer; re-plan every {args.every} path steps, "
           f"{args.candidates} {'random moves' if args.control else 'hotspots'}, horizon {args.horizon} path steps"
           f"{', fresh noise' if args.fresh else ''}", flush=True)
     print(f"prior  {r.prior:.2f} ({cpu[0]:.0f} CPU-s), running mean {run[0]}")
-    print(f"{name} {r.oracle:.2f} ({cpu[1]:.0f} CPU-s), running mean {run[1]}: {r.change_pct:+.1f} %",
+    print(f"{name(args)} {r.oracle:.2f} ({cpu[1]:.0f} CPU-s), running mean {run[1]}: {r.change_pct:+.1f} %",
           flush=True)
 
 
@@ -230,7 +233,7 @@ def main() -> None:
         m, h = ci95([done[s].change_pct for s in seeds])
         print(f"{len(seeds)} seeds: change against the prior {m:+.1f} +- {h:.1f} % (mean +- 95 % t-interval); "
               f"prior {np.mean([done[s].prior for s in seeds]):.2f}, "
-              f"{'control' if args.control else 'oracle'} {np.mean([done[s].oracle for s in seeds]):.2f}")
+              f"{name(args)} {np.mean([done[s].oracle for s in seeds]):.2f}")
 
 
 if __name__ == "__main__":
